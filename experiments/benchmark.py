@@ -1,0 +1,28 @@
+"""Benchmarks: `python -m experiments.benchmark <suite> [flags]`.
+
+Suites (each prints ratios against a reference measured in the same run):
+  ops    UIV construction, Gaussian heatmap targets and decoding (issue 2).
+  model  denoiser parameters, FLOPs, forward / forward+backward time and memory (issue 3).
+
+Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+
+SUITES = ("ops", "model")
+
+
+def main(argv: list[str] | None = None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  if not argv or argv[0] not in SUITES:
+    print(f"usage: python -m experiments.benchmark {{{'|'.join(SUITES)}}} [flags]; got {argv[:1]}",
+          file=sys.stderr)
+    return 2
+  module = importlib.import_module(f"experiments.benchmarks.{argv[0]}")
+  return int(module.main(argv[1:]) or 0)
+
+
+if __name__ == "__main__":
+  sys.exit(main())
