@@ -133,18 +133,9 @@ def check_agreement(batch: int) -> dict:
   j = _joints(1)[:, :4]
   h = np.asarray(heatmap.gaussian_heatmap(jnp.asarray(j), grid))
   d = np.asarray(heatmap.decode(jnp.asarray(h), grid))
-  rh, rd = _ref_small(j)
+  rh, rd = ref_heatmap_decode(j)
   return {"uiv_mismatched_voxels": uiv_mismatch, "heatmap_max_abs_diff": float(np.abs(h - rh).max()),
           "decode_max_abs_diff_m": float(np.abs(d - rd).max())}
-
-
-def _ref_small(j):
-  global T
-  saved, T = T, j.shape[1]
-  try:
-    return ref_heatmap_decode(j)
-  finally:
-    T = saved
 
 
 def main(argv=None) -> int:

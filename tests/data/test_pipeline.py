@@ -1,0 +1,207 @@
+from __future__ import annotations
+
+import collections
+
+import jax
+import numpy as np
+import pytest
+from helpers import walking_sequence
+
+from uniinter_jax import Grid, heatmap, uiv
+from uniinter_jax.data import pipeline
+from uniinter_jax.data.loader import Loader
+from uniinter_jax.data.mixing import MixedIndexStream, MixingConfig, Source
+from uniinter_jax.data.sample import Entity, Sample
+from uniinter_jax.text import HashTextEncoder, TextFeatureCache
+
+
+def make_sample(task="hoi", dataset="manip", frames=60, seed=0, name=None):
+  rng = np.random.default_rng(seed)
+  joints = walking_sequence(frames, seed) + np.array([1.0, 0.9, -2.0], np.float32)
+  kw = {}
+  if task in ("hoi", "compound"):
+    box = rng.uniform(-0.2, 0.2, (frames, 30, 3)).astype(np.float32) + joints[:, :1] + [0.5, 0, 0]
+    kw["objects"] = (Entity(box, None, "box"),)
+    kw["contact"] = np.zeros((frames, 2), bool)
+    kw["contact"][frames // 2:] = True
+  if task in ("hhi", "compound"):
+    partner = joints + np.array([0.0, 0.0, 1.0], np.float32)
+    kw["partner_joints"] = partner
+    kw["humans"] = (Entity(np.repeat(partner, 3, axis=1), None, "partner"),)
+    kw["subject_body"] = np.repeat(joints, 3, axis=1)
+  if task in ("hsi", "compound"):
+    kw["scenes"] = (Entity(rng.uniform(-2, 2, (200, 3)).astype(np.float32) + joints[0, 0], None, "scene"),)
+    kw["goal"] = joints[-1, 0] * [1, 0, 1]
+  return Sample(joints=joints, text=f"a person does {task}", task=task, dataset=dataset,
+                name=name or f"{dataset}_{seed}", **kw).validate()
+
+
+CFG = pipeline.PipelineConfig(num_frames=16, max_human_points=100, max_object_points=40, max_scene_points=300)
+
+
+def test_prepare_test_mode_is_the_official_protocol():
+  s = make_sample("hoi", "manip")
+  out = pipeline.prepare(s, CFG, None, train=False)
+  assert out["start"] == 0 and out["yaw"] == 0
+  np.testing.assert_allclose(out["joints"][0, 0], 0.0, atol=1e-6)  # grid frame: first pelvis at the origin
+  np.testing.assert_allclose(out["origin"], s.joints[0, 0], atol=1e-6)
+  np.testing.assert_allclose(out["joints"], s.joints[:16] - s.joints[0, 0], atol=1e-5)
+  np.testing.assert_allclose(out["object_points"][:, :30], s.objects[0].points[:16] - s.joints[0, 0], atol=1e-5)
+  assert out["object_mask"][:, :30].all() and not out["object_mask"][:, 30:].any()
+  assert out["object_points"].shape == (16, 40, 3) and out["human_points"].shape == (16, 100, 3)
+  np.testing.assert_array_equal(out["contact"], s.contact[:16])
+  # Centre crop for ntu / chi3d.
+  h = make_sample("hhi", "ntu", frames=60)
+  assert pipeline.prepare(h, CFG, None, train=False)["start"] == 60 // 2 - 16 // 2
+  assert pipeline.official_start_frame("chi3d", 101, 40) == 30
+  assert pipeline.official_start_frame("trumans", 101, 40) == 0
+
+
+def test_hhi_subject_choice():
+  s = make_sample("hhi", "ntu")
+  test = pipeline.prepare(s, CFG, None, train=False)  # official test: the second person
+  start = test["start"]
+  np.testing.assert_allclose(test["joints"] + test["origin"], s.partner_joints[start:start + 16], atol=1e-5)
+  np.testing.assert_allclose(test["human_points"][:, :66] + test["origin"], s.subject_body[start:start + 16],
+                             atol=1e-5)
+  first = pipeline.prepare(s, pipeline.PipelineConfig(**{**CFG.__dict__, "test_second_subject": False}), None,
+                           train=False)
+  np.testing.assert_allclose(first["joints"] + first["origin"], s.joints[start:start + 16], atol=1e-5)
+  picks = collections.Counter()
+  for i in range(200):
+    out = pipeline.prepare(s, CFG, np.random.default_rng(i), train=True)
+    # Before the yaw the partner stands 1 m along +z of the first person: the sign of the
+    # offset from the subject to the other body, along the rotated +z, tells who is who.
+    offset = out["human_points"][:, :66].mean((0, 1)) - out["joints"].mean((0, 1))
+    forward = pipeline.yaw_matrix(out["yaw"]) @ np.array([0.0, 0.0, 1.0])
+    picks["second" if offset @ forward < 0 else "first"] += 1
+  assert 70 < picks["second"] < 130, picks
+
+
+def test_training_yaw_and_random_crop_keep_geometry():
+  s = make_sample("compound", "synthetic")
+  cfg = pipeline.PipelineConfig(**{**CFG.__dict__, "random_crop": True, "swap_prob": 0.0})
+  starts, yaws = set(), set()
+  for i in range(20):
+    out = pipeline.prepare(s, cfg, np.random.default_rng(i), train=True)
+    starts.add(int(out["start"]))
+    yaws.add(round(float(out["yaw"]), 3))
+    st = int(out["start"])
+    R = pipeline.yaw_matrix(out["yaw"])
+    want = s.joints[st:st + 16] @ R.T
+    np.testing.assert_allclose(out["joints"], want - want[0, 0], atol=1e-4)
+    # Every entity moves with the subject: relative positions are rotated, not changed.
+    rel = s.objects[0].points[st:st + 16] - s.joints[st:st + 16, :1]
+    np.testing.assert_allclose(out["object_points"][:, :30] - out["joints"][:, :1], rel @ R.T, atol=1e-4)
+    goal = (s.goal @ R.T) - (s.joints[st, 0] @ R.T)
+    np.testing.assert_allclose(out["goal"], goal, atol=1e-4)
+    assert abs(out["joints"][:, :, 1].min() - (s.joints[st:st + 16, :, 1] - s.joints[st, 0, 1]).min()) < 1e-4
+  assert len(starts) > 5 and len(yaws) == 20
+
+
+def test_errors_name_the_problem():
+  s = make_sample("hoi", "manip", frames=10)
+  with pytest.raises(ValueError, match="10 frames"):
+    pipeline.prepare(s, CFG, None, train=False)
+  s = make_sample("hoi", "manip")
+  small = pipeline.PipelineConfig(**{**CFG.__dict__, "max_object_points": 10})
+  with pytest.raises(ValueError, match="max_object_points"):
+    pipeline.prepare(s, small, None, train=False)
+  with pytest.raises(ValueError, match="rng"):
+    pipeline.prepare(s, CFG, None, train=True)
+  with pytest.raises(ValueError, match="joints"):
+    Sample(joints=np.zeros((5, 21, 3)), text="", task="hoi", dataset="x", name="y").validate()
+  with pytest.raises(ValueError, match="task"):
+    Sample(joints=np.zeros((5, 22, 3)), text="", task="dance", dataset="x", name="y").validate()
+
+
+def test_device_side_inputs_match_direct_construction():
+  grid = Grid.like_paper(16)
+  items = [pipeline.prepare(make_sample(t, "synthetic", seed=i), CFG, None, train=False)
+           for i, t in enumerate(("hoi", "hhi", "hsi", "compound"))]
+  batch = pipeline.collate(items)
+  assert batch["joints"].shape == (4, 16, 22, 3) and batch["text"][1] == "a person does hhi"
+  out = jax.jit(lambda b: pipeline.model_inputs(grid, b))(
+      {k: v for k, v in batch.items() if k in pipeline.ARRAY_KEYS})
+  assert out["uiv"].shape == (4, 16, 16, 16, 16, 3)
+  for b, it in enumerate(items):
+    direct = uiv.build_uiv(grid, human=it["human_points"], object=it["object_points"], scene=it["scene_points"],
+                           human_mask=it["human_mask"], object_mask=it["object_mask"], scene_mask=it["scene_mask"])
+    np.testing.assert_array_equal(out["uiv"][b], direct)
+    np.testing.assert_array_equal(out["mask"][b], heatmap.valid_mask(it["joints"], grid))
+  occupied = np.asarray(out["uiv"]).sum(axis=(1, 2, 3, 4))  # [B, 3]
+  assert occupied[0, 1] > 0 and occupied[0, 0] == 0  # hoi: object only
+  assert occupied[1, 0] > 0 and occupied[1, 1] == 0  # hhi: partner only
+  assert occupied[2, 2] > 0 and occupied[3].min() > 0  # hsi: scene; compound: all three
+
+
+def test_task_mixing_ratios_and_official_repeats():
+  sources = [Source("manip", "hoi", 100), Source("behave", "hoi", 300), Source("ntu", "hhi", 50),
+             Source("trumans", "hsi", 20)]
+  stream = MixedIndexStream(sources, MixingConfig.paper(), seed=0)
+  draws = [stream.next() for _ in range(6000)]
+  by_task = collections.Counter(sources[s].task for _, s, _ in draws)
+  for t in ("hoi", "hhi", "hsi"):
+    assert abs(by_task[t] / 6000 - 1 / 3) < 0.03, by_task
+  by_ds = collections.Counter(sources[s].dataset for _, s, _ in draws)
+  assert abs(by_ds["behave"] / by_ds["manip"] - 3.0) < 0.5  # uniform over the task's pool
+  # Within a pool, each epoch is a permutation: the first 20 trumans items are all distinct.
+  trumans = [i for _, s, i in draws if s == 3][:20]
+  assert sorted(trumans) == list(range(20))
+  official = MixedIndexStream([Source("manip", "hoi", 100), Source("ntu", "hhi", 100), Source("trumans", "hsi", 10)],
+                              MixingConfig.official(), seed=1)
+  c = collections.Counter(official.next()[1] for _ in range(6000))
+  want = np.array([100, 300, 300]) / 700  # repeats x size: 1 x 100, 3 x 100, 30 x 10
+  np.testing.assert_allclose(np.array([c[0], c[1], c[2]]) / 6000, want, atol=0.03)
+  with pytest.raises(ValueError, match="hsi"):
+    MixedIndexStream([Source("manip", "hoi", 10)], MixingConfig.paper(), seed=0)
+  with pytest.raises(ValueError, match="mode"):
+    MixingConfig("random")
+
+
+class ListDataset:
+  def __init__(self, samples, dataset, task):
+    self.samples, self.dataset, self.task = samples, dataset, task
+
+  def __len__(self):
+    return len(self.samples)
+
+  def __getitem__(self, i):
+    return self.samples[i]
+
+
+def _datasets():
+  return [ListDataset([make_sample("hoi", "manip", seed=i, name=f"m{i}") for i in range(5)], "manip", "hoi"),
+          ListDataset([make_sample("hhi", "ntu", seed=i, name=f"n{i}") for i in range(4)], "ntu", "hhi"),
+          ListDataset([make_sample("hsi", "trumans", seed=i, name=f"t{i}") for i in range(3)], "trumans", "hsi")]
+
+
+def _loader(datasets, **kw):
+  args = dict(batch_size=4, seed=3, train=True, text=TextFeatureCache(HashTextEncoder(16)))
+  args.update(kw)
+  return Loader(datasets, MixingConfig.paper(), CFG, **args)
+
+
+def test_loader_resumes_exactly_and_shards_without_overlap():
+  ds = _datasets()
+  straight = _loader(ds)
+  batches = [next(straight) for _ in range(4)]
+  assert batches[0]["text_features"].shape == (4, 16) and batches[0]["joints"].shape == (4, 16, 22, 3)
+  resumed = _loader(ds)
+  for _ in range(2):
+    next(resumed)
+  state = resumed.state()
+  fresh = _loader(ds, num_workers=2)
+  fresh.restore(state)
+  for want in batches[2:]:
+    got = next(fresh)
+    assert got["name"] == want["name"]
+    np.testing.assert_array_equal(got["joints"], want["joints"])  # augmentations too
+  fresh.close()
+  # Two processes with batch 2 see exactly the single process's batches of 4, split in halves.
+  p0, p1 = _loader(ds, batch_size=2, process_index=0, process_count=2), _loader(ds, batch_size=2, process_index=1,
+                                                                                  process_count=2)
+  for want in batches[:2]:
+    a, b = next(p0), next(p1)
+    assert a["name"] + b["name"] == want["name"]
+    np.testing.assert_array_equal(np.concatenate([a["joints"], b["joints"]]), want["joints"])
