@@ -24,16 +24,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from uniinter_jax import heatmap, uiv
+from uniinter_jax.data.official import CENTRE_CROP_CLASSES
 from uniinter_jax.data.sample import TASKS, Entity, Sample
 from uniinter_jax.grid import Grid
-
-CENTRE_CROP_DATASETS = ("ntu", "chi3d")  # the official MixedDataset's rule
 TASK_IDS = {t: i for i, t in enumerate(TASKS)}
 
 
 def official_start_frame(dataset: str, sequence_length: int, num_frames: int = 40) -> int:
-  """The official crop start: centre crop for ntu/chi3d, 0 for every other dataset."""
-  if dataset in CENTRE_CROP_DATASETS:
+  """The official crop start for any dataset name (synthetic included): the centre
+  crop for ntu/chi3d (`official.CENTRE_CROP_CLASSES`), 0 for every other one."""
+  if dataset in CENTRE_CROP_CLASSES:
     return int(sequence_length) // 2 - int(num_frames) // 2
   return 0
 
