@@ -1,0 +1,398 @@
+"""Gaussian diffusion for Uni-Inter: schedules, forward process, x0 objective, DDIM, guidance.
+
+Pure functions; all randomness comes from explicit PRNG keys (same key, same result).
+
+Conventions (as the official `models/diffusion.py`):
+  * N training steps (default 1000), t in {0, ..., N - 1}; alpha_bar[t] = prod_{s <= t} (1 - beta_s),
+    so even t = 0 carries a little noise (alpha_bar[0] = 1 - beta_0).
+  * Training draws t ~ U{1, ..., N - 1} and the network predicts x0 directly.
+  * DDIM with S steps visits t = 1 + i * (N // S), i = S - 1, ..., 0 (official S = 100:
+    991, 981, ..., 11, 1); the step from t = 1 goes to t_prev = 0 and the sampler returns
+    the last x0 prediction (the one made at t = 1).
+
+Diffusion space and the target scale (heatmap representation):
+  the forward process runs on x0 = scale * heatmap, heatmap summing to 1 over the voxels of
+  each (t, k). The official code uses scale = 1 (its peak, ~0.0024, is drowned by the noise
+  within a few dozen steps; DESIGN.md section 2, "Where we do better", item 1). The
+  denoiser's softmax output p (sums to 1) becomes the x0 prediction `scale * p`
+  (`heatmap_to_diffusion`), and a sample x0 goes back with `diffusion_to_heatmap`.
+  For the regression representation x0 is joint coordinates; `normalize_voxel_coords`
+  maps voxel indices to [-1, 1] (the recommended diffusion units).
+
+Shapes: x0, x_t, noise: f32[B, ...] (any trailing shape, e.g. [B, T, K, X, Y, Z] or
+[B, T, K, 3]); t: int32[B]; per-step coefficients broadcast over the trailing axes.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+DenoiseFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+"""denoise_fn(x_t f32[B, ...], t int32[B], keep bool[B]) -> x0_hat f32[B, ...] (diffusion space).
+`keep[b] = False` asks for the prediction with sample b's conditions dropped (classifier-free
+guidance's unconditional branch)."""
+
+
+# ============================================================================ schedules
+@flax.struct.dataclass
+class Schedule:
+  """A discrete noise schedule (a pytree: pass it to jit as an argument).
+
+  Attributes:
+    betas: f32[N], beta_t.
+    alphas_cumprod: f32[N], alpha_bar_t = prod_{s <= t} (1 - beta_s).
+  """
+  betas: jax.Array
+  alphas_cumprod: jax.Array
+
+  @property
+  def num_steps(self) -> int:
+    """N, the number of training steps."""
+    return int(self.betas.shape[0])
+
+
+def cosine_alpha_bar(u, s: float = 0.008):
+  """Closed form of the cosine schedule (Nichol & Dhariwal 2021), normalised to 1 at u = 0.
+
+  Args:
+    u: float or f64[...] in [0, 1], time as a fraction of N.
+    s: offset (official 0.008).
+  Returns:
+    cos^2(((u + s) / (1 + s)) * pi / 2) / cos^2((s / (1 + s)) * pi / 2), same shape as u.
+  """
+  f = lambda v: np.cos((np.asarray(v, np.float64) + s) / (1 + s) * math.pi / 2) ** 2
+  return f(u) / f(0.0)
+
+
+def cosine_betas(num_steps: int = 1000, s: float = 0.008, max_beta: float = 0.999) -> np.ndarray:
+  """Official cosine betas: beta_i = 1 - abar((i+1)/N) / abar(i/N), clipped to [0, max_beta].
+
+  Returns:
+    f64[N] (numpy; a schedule is a constant of the model).
+  """
+  _check_num_steps(num_steps)
+  abar = cosine_alpha_bar(np.arange(num_steps + 1, dtype=np.float64) / num_steps, s)
+  return np.clip(1.0 - abar[1:] / abar[:-1], 0.0, max_beta)
+
+
+def linear_betas(num_steps: int = 1000, beta_start: float = 1e-4, beta_end: float = 0.02) -> np.ndarray:
+  """Official linear betas: linspace(beta_start * 1000 / N, beta_end * 1000 / N, N). f64[N]."""
+  _check_num_steps(num_steps)
+  scale = 1000.0 / num_steps
+  return np.linspace(beta_start * scale, beta_end * scale, num_steps, dtype=np.float64)
+
+
+def make_schedule(kind: str = "cosine", num_steps: int = 1000, **kwargs) -> Schedule:
+  """Build a Schedule.
+
+  Args:
+    kind: 'cosine' (official; kwargs s=0.008, max_beta=0.999) or 'linear'
+      (kwargs beta_start=1e-4, beta_end=0.02).
+    num_steps: N >= 2.
+  Returns:
+    Schedule with float32 arrays (alpha_bar accumulated in float64 first).
+  """
+  if kind == "cosine":
+    betas = cosine_betas(num_steps, **kwargs)
+  elif kind == "linear":
+    betas = linear_betas(num_steps, **kwargs)
+  else:
+    raise ValueError(f"make_schedule: kind must be 'cosine' or 'linear', got {kind!r}")
+  alphas_cumprod = np.cumprod(1.0 - betas)
+  return Schedule(betas=jnp.asarray(betas, jnp.float32),
+                  alphas_cumprod=jnp.asarray(alphas_cumprod, jnp.float32))
+
+
+def _check_num_steps(num_steps: int) -> None:
+  if int(num_steps) != num_steps or num_steps < 2:
+    raise ValueError(f"num_steps: expected an int >= 2, got {num_steps!r}")
+
+
+def _per_sample(coef: jax.Array, x: jax.Array) -> jax.Array:
+  """f32[B] -> f32[B, 1, ..., 1] broadcastable against x: f32[B, ...]."""
+  return coef.reshape(coef.shape + (1,) * (x.ndim - coef.ndim))
+
+
+def _check_t(t, x, fn: str) -> None:
+  if t.ndim != 1 or t.shape[0] != x.shape[0]:
+    raise ValueError(f"{fn}: t must have shape ({x.shape[0]},) to match x's batch, got {t.shape}")
+
+
+# ============================================================================ forward process
+def q_sample(schedule: Schedule, x0: jax.Array, t: jax.Array, noise: jax.Array) -> jax.Array:
+  """x_t = sqrt(alpha_bar_t) x0 + sqrt(1 - alpha_bar_t) noise.
+
+  Args:
+    x0: f32[B, ...] clean data (diffusion space).
+    t: int[B] steps in [0, N).
+    noise: f32[B, ...] standard normal, same shape as x0.
+  Returns:
+    f32[B, ...].
+  """
+  if noise.shape != x0.shape:
+    raise ValueError(f"q_sample: noise must have x0's shape {x0.shape}, got {noise.shape}")
+  _check_t(t, x0, "q_sample")
+  abar = _per_sample(schedule.alphas_cumprod[t], x0)
+  return jnp.sqrt(abar) * x0 + jnp.sqrt(1.0 - abar) * noise
+
+
+def predict_noise(schedule: Schedule, x_t: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:
+  """The noise implied by an x0 prediction: (x_t - sqrt(abar_t) x0_hat) / sqrt(1 - abar_t)."""
+  _check_t(t, x_t, "predict_noise")
+  abar = _per_sample(schedule.alphas_cumprod[t], x_t)
+  return (x_t - jnp.sqrt(abar) * x0_hat) / jnp.sqrt(1.0 - abar)
+
+
+def sample_timesteps(key: jax.Array, batch_size: int, num_steps: int) -> jax.Array:
+  """Training timesteps t ~ U{1, ..., num_steps - 1} (official). Returns int32[batch_size]."""
+  _check_num_steps(num_steps)
+  return jax.random.randint(key, (batch_size,), 1, num_steps, dtype=jnp.int32)
+
+
+def training_inputs(key: jax.Array, schedule: Schedule, x0: jax.Array):
+  """Draw (t, noise) and noise x0 for one training step.
+
+  Args:
+    key: PRNG key.
+    x0: f32[B, ...] clean targets in diffusion space.
+  Returns:
+    (t int32[B] in [1, N), noise f32[B, ...], x_t f32[B, ...]).
+  """
+  key_t, key_noise = jax.random.split(key)
+  t = sample_timesteps(key_t, x0.shape[0], schedule.num_steps)
+  noise = jax.random.normal(key_noise, x0.shape, jnp.float32)
+  return t, noise, q_sample(schedule, x0, t, noise)
+
+
+def mean_squared_error(x0_hat: jax.Array, x0: jax.Array) -> jax.Array:
+  """mean((x0_hat - x0)^2) over all elements: scalar f32."""
+  return jnp.mean(jnp.square(x0_hat.astype(jnp.float32) - x0.astype(jnp.float32)))
+
+
+def x0_objective(denoise_fn: Callable[[jax.Array, jax.Array], jax.Array], schedule: Schedule,
+                 x0: jax.Array, key: jax.Array, *,
+                 loss_fn: Callable[[jax.Array, jax.Array], jax.Array] = mean_squared_error):
+  """The x0-prediction objective: loss_fn(denoise_fn(x_t, t), x0), t ~ U{1, N-1}.
+
+  Args:
+    denoise_fn: (x_t f32[B, ...], t int32[B]) -> x0_hat f32[B, ...] in diffusion space.
+    x0: f32[B, ...] clean targets in diffusion space (scale * heatmap for heatmaps).
+    key: PRNG key for t and the noise.
+    loss_fn: (x0_hat, x0) -> scalar; default mean squared error. The trainer passes the
+      paper's composite loss here (uniinter_jax.losses).
+  Returns:
+    (loss scalar, {'t': int32[B], 'x_t': f32[B, ...], 'x0_hat': f32[B, ...]}).
+  """
+  t, _, x_t = training_inputs(key, schedule, x0)
+  x0_hat = denoise_fn(x_t, t)
+  return loss_fn(x0_hat, x0), {"t": t, "x_t": x_t, "x0_hat": x0_hat}
+
+
+# ============================================================================ target scale
+def _check_scale(scale) -> None:
+  if isinstance(scale, (int, float)) and not scale > 0:
+    raise ValueError(f"scale: expected a positive target scale, got {scale!r}")
+
+
+def heatmap_to_diffusion(heatmap: jax.Array, scale: float = 1.0) -> jax.Array:
+  """Heatmap space -> diffusion space: x0 = scale * heatmap.
+
+  Use it on the ground-truth heatmaps (f32[B, T, K, X, Y, Z], each (t, k) summing to 1) and on
+  the denoiser's softmax output to get its x0 prediction. Official: scale = 1.
+  """
+  _check_scale(scale)
+  return heatmap * scale
+
+
+def diffusion_to_heatmap(x: jax.Array, scale: float = 1.0) -> jax.Array:
+  """Diffusion space -> heatmap space: heatmap = x / scale (inverse of heatmap_to_diffusion)."""
+  _check_scale(scale)
+  return x / scale
+
+
+def normalize_voxel_coords(coords: jax.Array, grid_shape: tuple[int, int, int]) -> jax.Array:
+  """Continuous voxel coordinates f32[..., 3] in [0, n - 1] -> [-1, 1] per axis (regression x0)."""
+  n = jnp.asarray(grid_shape, jnp.float32) - 1.0
+  return coords / n * 2.0 - 1.0
+
+
+def denormalize_voxel_coords(x: jax.Array, grid_shape: tuple[int, int, int]) -> jax.Array:
+  """Inverse of `normalize_voxel_coords`: f32[..., 3] in [-1, 1] -> voxel coordinates."""
+  n = jnp.asarray(grid_shape, jnp.float32) - 1.0
+  return (x + 1.0) / 2.0 * n
+
+
+# ============================================================================ guidance
+def condition_keep_masks(key: jax.Array, batch_size: int, p_uiv: float, p_text: float):
+  """Independent per-sample Bernoulli keep masks for classifier-free-guidance training.
+
+  Returns:
+    (keep_uiv bool[B], keep_text bool[B]); keep_uiv[b] is False with probability p_uiv.
+  """
+  for name, p in (("p_uiv", p_uiv), ("p_text", p_text)):
+    if isinstance(p, (int, float)) and not 0.0 <= p <= 1.0:
+      raise ValueError(f"condition_keep_masks: {name} must be a probability in [0, 1], got {p!r}")
+  key_uiv, key_text = jax.random.split(key)
+  keep_uiv = jax.random.uniform(key_uiv, (batch_size,)) >= p_uiv
+  keep_text = jax.random.uniform(key_text, (batch_size,)) >= p_text
+  return keep_uiv, keep_text
+
+
+def mask_conditions(uiv: jax.Array, text: jax.Array, keep_uiv: jax.Array, keep_text: jax.Array):
+  """Zero the UIV / text of the samples whose keep flag is False.
+
+  Args:
+    uiv: f32[B, T, X, Y, Z, 3]; text: f32[B, D]; keep_uiv, keep_text: bool[B].
+  Returns:
+    (uiv, text) with dropped samples set to 0 (the "null" condition).
+  """
+  b = uiv.shape[0]
+  for name, a in (("text", text), ("keep_uiv", keep_uiv), ("keep_text", keep_text)):
+    if a.shape[0] != b:
+      raise ValueError(f"mask_conditions: {name} must have batch {b} like uiv, got shape {a.shape}")
+  uiv = jnp.where(_per_sample(keep_uiv, uiv), uiv, jnp.zeros_like(uiv))
+  text = jnp.where(_per_sample(keep_text, text), text, jnp.zeros_like(text))
+  return uiv, text
+
+
+def drop_conditions(key: jax.Array, uiv: jax.Array, text: jax.Array, p_uiv: float, p_text: float):
+  """Condition dropout for classifier-free guidance: zero each sample's UIV with probability
+  p_uiv and, independently, its text with probability p_text.
+
+  Args:
+    key: PRNG key. uiv: f32[B, T, X, Y, Z, 3]. text: f32[B, D].
+  Returns:
+    (uiv, text), same shapes.
+  """
+  keep_uiv, keep_text = condition_keep_masks(key, uiv.shape[0], p_uiv, p_text)
+  return mask_conditions(uiv, text, keep_uiv, keep_text)
+
+
+def guided_x0(denoise_fn: DenoiseFn, x_t: jax.Array, t: jax.Array, guidance_weight=None) -> jax.Array:
+  """Classifier-free-guided x0 prediction: uncond + w * (cond - uncond).
+
+  Args:
+    denoise_fn: see `DenoiseFn`.
+    x_t: f32[B, ...]; t: int32[B].
+    guidance_weight: None (one conditional call, no guidance: the official sampler) or w
+      (float or f32 scalar): w = 1 is the conditional, w = 0 the unconditional prediction.
+  Returns:
+    x0_hat f32[B, ...].
+  """
+  b = x_t.shape[0]
+  cond = denoise_fn(x_t, t, jnp.ones((b,), bool))
+  if guidance_weight is None:
+    return cond
+  uncond = denoise_fn(x_t, t, jnp.zeros((b,), bool))
+  return uncond + guidance_weight * (cond - uncond)
+
+
+# ============================================================================ DDIM
+def ddim_timesteps(num_train_steps: int, num_sample_steps: int) -> tuple[np.ndarray, np.ndarray]:
+  """DDIM step pairs (t_i, t_prev_i), i = 0 .. S - 1, in ascending order, as the official.
+
+  t_i = 1 + i * (N // S) and t_prev = (0, t_0, ..., t_{S-2}). For S dividing N this is the
+  official `range(0, N, N // S) + 1`; otherwise it is the first S entries of it (what the
+  official loop actually visits).
+
+  Returns:
+    (t int32[S], t_prev int32[S]) numpy arrays.
+  """
+  _check_num_steps(num_train_steps)
+  if int(num_sample_steps) != num_sample_steps or not 1 <= num_sample_steps <= num_train_steps - 1:
+    raise ValueError(f"ddim_timesteps: num_steps must be an int in [1, {num_train_steps - 1}], "
+                     f"got {num_sample_steps!r}")
+  stride = num_train_steps // num_sample_steps
+  t = (np.arange(num_sample_steps) * stride + 1).astype(np.int32)
+  t_prev = np.concatenate([[0], t[:-1]]).astype(np.int32)
+  return t, t_prev
+
+
+def ddim_step(schedule: Schedule, x_t: jax.Array, t: jax.Array, t_prev: jax.Array,
+              x0_hat: jax.Array, *, eta=0.0, noise: jax.Array | None = None) -> jax.Array:
+  """One DDIM update x_t -> x_{t_prev} given an x0 prediction (Song et al. 2021, eq. 12).
+
+    eps = (x_t - sqrt(a_t) x0_hat) / sqrt(1 - a_t)
+    sigma = eta * sqrt((1 - a_p) / (1 - a_t)) * sqrt(1 - a_t / a_p)
+    x_prev = sqrt(a_p) x0_hat + sqrt(1 - a_p - sigma^2) eps + sigma * noise
+
+  Args:
+    x_t, x0_hat: f32[B, ...]; t, t_prev: int32[B] with t_prev < t.
+    eta: 0 (deterministic DDIM, the official) .. 1 (DDPM-like variance).
+    noise: f32[B, ...] standard normal; required when eta may be non-zero.
+  Returns:
+    f32[B, ...].
+  """
+  _check_t(t, x_t, "ddim_step")
+  _check_t(t_prev, x_t, "ddim_step")
+  a_t = _per_sample(schedule.alphas_cumprod[t], x_t)
+  a_p = _per_sample(schedule.alphas_cumprod[t_prev], x_t)
+  eps = (x_t - jnp.sqrt(a_t) * x0_hat) / jnp.sqrt(1.0 - a_t)
+  deterministic = isinstance(eta, (int, float)) and eta == 0
+  if deterministic:
+    return jnp.sqrt(a_p) * x0_hat + jnp.sqrt(1.0 - a_p) * eps
+  if noise is None:
+    raise ValueError("ddim_step: noise is required when eta is not the constant 0")
+  sigma = eta * jnp.sqrt((1.0 - a_p) / (1.0 - a_t)) * jnp.sqrt(1.0 - a_t / a_p)
+  direction = jnp.sqrt(jnp.maximum(1.0 - a_p - sigma ** 2, 0.0))
+  return jnp.sqrt(a_p) * x0_hat + direction * eps + sigma * noise
+
+
+def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...], key: jax.Array, *,
+                num_steps: int = 100, eta=0.0, guidance_weight=None, x_T: jax.Array | None = None,
+                return_trajectory: bool = False):
+  """DDIM sampling with an x0-predicting denoiser, as one `lax.scan` (one jit compiles it all).
+
+  Starting from x_T ~ N(0, I) (drawn from `key` unless given), for t = t_{S-1}, ..., t_0 = 1:
+  x0_hat = guided_x0(denoise_fn, x_t, t, guidance_weight), x_t <- ddim_step(...). Returns the
+  last x0 prediction (made at t = 1), exactly as the official sampler.
+
+  Args:
+    denoise_fn: (x_t f32[B, ...], t int32[B], keep bool[B]) -> x0_hat f32[B, ...].
+    schedule: the training schedule.
+    shape: (B, ...) of one sample batch in diffusion space, e.g. (B, T, K, X, Y, Z).
+    key: PRNG key (initial noise and, for eta > 0, the per-step noise).
+    num_steps: S in [1, N - 1] (official 100).
+    eta: 0 = deterministic DDIM; > 0 adds noise (general DDIM).
+    guidance_weight: None (no guidance) or w; see `guided_x0`.
+    x_T: optional f32[*shape] starting noise (then `key` only feeds the eta noise).
+    return_trajectory: also return the x_t fed to the network at each step.
+  Returns:
+    x0_hat f32[*shape] (diffusion space), or (x0_hat, f32[S, *shape] trajectory, descending t)
+    when return_trajectory.
+  """
+  shape = tuple(int(n) for n in shape)
+  if len(shape) < 1 or shape[0] < 1:
+    raise ValueError(f"ddim_sample: shape must start with a batch size >= 1, got {shape}")
+  if isinstance(eta, (int, float)) and eta < 0:
+    raise ValueError(f"ddim_sample: eta must be >= 0, got {eta}")
+  ts, ts_prev = ddim_timesteps(schedule.num_steps, num_steps)
+  key_init, key_steps = jax.random.split(key)
+  if x_T is None:
+    x_T = jax.random.normal(key_init, shape, jnp.float32)
+  elif tuple(x_T.shape) != shape:
+    raise ValueError(f"ddim_sample: x_T must have shape {shape}, got {tuple(x_T.shape)}")
+  b = shape[0]
+  step_keys = jax.random.split(key_steps, num_steps)
+  deterministic = isinstance(eta, (int, float)) and eta == 0
+
+  def step(carry, inputs):
+    x_t, _ = carry
+    t_i, t_prev_i, key_i = inputs
+    t_b = jnp.full((b,), t_i, jnp.int32)
+    t_prev_b = jnp.full((b,), t_prev_i, jnp.int32)
+    x0_hat = guided_x0(denoise_fn, x_t, t_b, guidance_weight).astype(jnp.float32)
+    noise = None if deterministic else jax.random.normal(key_i, shape, jnp.float32)
+    x_prev = ddim_step(schedule, x_t, t_b, t_prev_b, x0_hat, eta=eta, noise=noise)
+    return (x_prev, x0_hat), (x_t if return_trajectory else None)
+
+  xs = (jnp.asarray(ts[::-1]), jnp.asarray(ts_prev[::-1]), step_keys)
+  (_, x0_hat), trajectory = jax.lax.scan(step, (x_T.astype(jnp.float32), jnp.zeros(shape, jnp.float32)), xs)
+  if return_trajectory:
+    return x0_hat, trajectory
+  return x0_hat

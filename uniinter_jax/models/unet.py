@@ -1,0 +1,229 @@
+"""The Uni-Inter denoiser (official "UNet4D", a 3D U-Net with frames x joints as channels).
+
+`Denoiser(config).apply(variables, x_t, t, uiv, text, train=..., return_logits=False)`
+
+  heatmap representation (the paper):
+    x_t  f32[B, T, K, X, Y, Z]  noisy heatmaps (diffusion space)
+    t    int[B]                 diffusion step, 0 .. N - 1
+    uiv  f32[B, T, X, Y, Z, 3]  occupancy (other human, object, scene)
+    text f32[B, D_text]         CLIP text features
+    ->   f32[B, T, K, X, Y, Z]  softmax over the X*Y*Z voxels per (t, k) (sums to 1), or the
+                                float32 logits with `return_logits=True`.
+  regression representation ("w/o space dist" ablation):
+    x_t  f32[B, T, K, 3]        noisy joint coordinates (diffusion units)
+    ->   f32[B, T, K, 3]        predicted clean coordinates (same units).
+
+Internally channels-last: x_t is folded to [B, X, Y, Z, T*K] (channel t * K + k, the
+official `view(B, T*J, D, H, W)` order). Architecture, layer for layer, in docs/model.md.
+"""
+from __future__ import annotations
+
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from uniinter_jax.models.blocks import AttentionBlock, Downsample, ResBlock, Upsample
+from uniinter_jax.models.conditioner import ConditionPyramid
+from uniinter_jax.models.config import ModelConfig
+from uniinter_jax.models.embeddings import TimeTextEmbedding
+from uniinter_jax.models.layers import Conv3d, Dense, GroupNorm
+
+
+def fold_motion(x: jax.Array) -> jax.Array:
+  """f32[B, T, K, X, Y, Z] -> f32[B, X, Y, Z, T * K] (channel t * K + k)."""
+  b, t, k, sx, sy, sz = x.shape
+  return jnp.transpose(x, (0, 3, 4, 5, 1, 2)).reshape(b, sx, sy, sz, t * k)
+
+
+def unfold_motion(x: jax.Array, num_frames: int, num_joints: int) -> jax.Array:
+  """f32[B, X, Y, Z, T * K] -> f32[B, T, K, X, Y, Z] (inverse of `fold_motion`)."""
+  b, sx, sy, sz, _ = x.shape
+  return jnp.transpose(x.reshape(b, sx, sy, sz, num_frames, num_joints), (0, 4, 5, 1, 2, 3))
+
+
+def voxel_softmax(logits: jax.Array) -> jax.Array:
+  """Softmax over the last three (voxel) axes, in float32: f32[..., X, Y, Z] -> same."""
+  logits = logits.astype(jnp.float32)
+  return jax.nn.softmax(logits, axis=(-3, -2, -1))
+
+
+def _expect_shape(name: str, array, expected: tuple) -> None:
+  if tuple(array.shape) != tuple(expected):
+    raise ValueError(f"Denoiser: {name} must have shape {tuple(expected)}, got {tuple(array.shape)}")
+
+
+class Denoiser(nn.Module):
+  """x0-predicting denoiser for either representation (see the module docstring).
+
+  Attributes:
+    config: a ModelConfig (hashable; e.g. `get_preset('paper')`).
+  """
+  config: ModelConfig
+
+  def check_inputs(self, x_t, t, uiv, text) -> None:
+    """Raise ValueError naming the first argument whose shape disagrees with the config."""
+    cfg = self.config
+    if x_t.ndim < 1:
+      raise ValueError(f"Denoiser: x_t must have a batch axis, got shape {x_t.shape}")
+    b = x_t.shape[0]
+    tk = (b, cfg.num_frames, cfg.num_joints)
+    if cfg.representation == "heatmap":
+      _expect_shape("x_t", x_t, tk + tuple(cfg.grid_shape))
+    else:
+      _expect_shape("x_t", x_t, tk + (3,))
+    _expect_shape("t", t, (b,))
+    _expect_shape("uiv", uiv, (b, cfg.num_frames) + tuple(cfg.grid_shape) + (3,))
+    _expect_shape("text", text, (b, cfg.text_dim))
+
+  @nn.compact
+  def __call__(self, x_t: jax.Array, t: jax.Array, uiv: jax.Array, text: jax.Array, *,
+               train: bool, return_logits: bool = False) -> jax.Array:
+    cfg = self.config
+    self.check_inputs(x_t, t, uiv, text)
+    dtype = cfg.compute_dtype
+    emb = TimeTextEmbedding(cfg.time_dim, name="embed")(t, text)
+    conds = ConditionPyramid(cfg.cond_widths, cfg.cond_kernel, cfg.num_groups, cfg.norm_eps,
+                             dtype, name="cond")(uiv)
+    if cfg.representation == "heatmap":
+      h = self._unet(fold_motion(x_t).astype(dtype), emb, conds, train)
+      logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, name="out_conv")(h)
+      logits = unfold_motion(logits.astype(jnp.float32), cfg.num_frames, cfg.num_joints)
+      return logits if return_logits else voxel_softmax(logits)
+    if return_logits:
+      raise ValueError("Denoiser: return_logits=True needs representation='heatmap', "
+                       f"got {cfg.representation!r}")
+    return self._regression(x_t, emb, conds, train)
+
+  # ------------------------------------------------------------------ shared pieces
+  def _block_classes(self):
+    if self.config.remat:
+      return nn.remat(ResBlock), nn.remat(AttentionBlock)
+    return ResBlock, AttentionBlock
+
+  def _res(self, cls, width, train, name):
+    cfg = self.config
+    return cls(width, cfg.num_groups, cfg.norm_eps, cfg.dropout, not train, cfg.compute_dtype,
+               name=name)
+
+  def _attn(self, cls, name):
+    cfg = self.config
+    return cls(cfg.num_heads, cfg.attention_impl, cfg.attention_chunk_size, cfg.num_groups,
+               cfg.norm_eps, cfg.compute_dtype, name=name)
+
+  def _encoder(self, h, emb, conds, train):
+    """Encoder levels + bottleneck. Returns (bottleneck output, skips = downsampled outputs)."""
+    cfg = self.config
+    res_cls, attn_cls = self._block_classes()
+    skips = []
+    for level, width in enumerate(cfg.widths):
+      for j in range(cfg.blocks_per_level[level]):
+        h = self._res(res_cls, width, train, f"enc{level}_res{j}")(h, emb, conds[level])
+        if level in cfg.attention_levels:
+          h = self._attn(attn_cls, f"enc{level}_attn{j}")(h)
+      h = Downsample(cfg.compute_dtype, name=f"enc{level}_down")(h)
+      skips.append(h)
+    for j in range(cfg.bottleneck_blocks):
+      if j > 0 and cfg.bottleneck_attention:
+        h = self._attn(attn_cls, f"mid_attn{j - 1}")(h)
+      h = self._res(res_cls, cfg.widths[-1], train, f"mid_res{j}")(h, emb, conds[cfg.num_levels])
+    return h, skips
+
+  def _unet(self, h, emb, conds, train):
+    """[B, X, Y, Z, T*K] -> [B, X, Y, Z, widths[0]] through the full U-Net."""
+    cfg = self.config
+    res_cls, attn_cls = self._block_classes()
+    h, skips = self._encoder(h, emb, conds, train)
+    for level in reversed(range(cfg.num_levels)):
+      h = jnp.concatenate([h, skips.pop()], axis=-1)
+      for j in range(cfg.blocks_per_level[level]):
+        h = self._res(res_cls, cfg.widths[level], train, f"dec{level}_res{j}")(h, emb, conds[level + 1])
+        if level in cfg.attention_levels:
+          h = self._attn(attn_cls, f"dec{level}_attn{j}")(h)
+      h = Upsample(cfg.compute_dtype, name=f"dec{level}_up")(h)
+    return h
+
+  def _regression(self, x_t, emb, conds, train):
+    """Joint-coordinate regression: f32[B, T, K, 3] -> f32[B, T, K, 3].
+
+    The noisy joints are flattened and embedded by an MLP that is added to the time + text
+    embedding (so every residual block sees them through its FiLM); the encoder half of the
+    U-Net runs on the level-0 condition feature with the same spatial FiLM pyramid; an MLP
+    head reads the flattened bottleneck.
+    """
+    cfg = self.config
+    b = x_t.shape[0]
+    m = Dense(cfg.time_dim, name="motion_fc1")(x_t.reshape(b, -1).astype(jnp.float32))
+    emb = emb + Dense(cfg.time_dim, name="motion_fc2")(nn.silu(m))
+    h, _ = self._encoder(conds[0], emb, conds, train)
+    h = nn.silu(GroupNorm(cfg.num_groups, cfg.norm_eps, jnp.float32, name="head_norm")(h))
+    h = nn.silu(Dense(cfg.regression_hidden, name="head_fc1")(h.reshape(b, -1)))
+    out = Dense(cfg.num_frames * cfg.num_joints * 3, name="head_fc2")(h)
+    return out.reshape(b, cfg.num_frames, cfg.num_joints, 3)
+
+
+# ---------------------------------------------------------------------- helpers
+def input_shapes(config: ModelConfig, batch_size: int = 1) -> dict[str, jax.ShapeDtypeStruct]:
+  """Abstract inputs {x_t, t, uiv, text} of the denoiser for `config` (for eval_shape / lower)."""
+  t_, k_, grid = config.num_frames, config.num_joints, tuple(config.grid_shape)
+  x_shape = (batch_size, t_, k_) + (grid if config.representation == "heatmap" else (3,))
+  return {
+      "x_t": jax.ShapeDtypeStruct(x_shape, jnp.float32),
+      "t": jax.ShapeDtypeStruct((batch_size,), jnp.int32),
+      "uiv": jax.ShapeDtypeStruct((batch_size, t_) + grid + (3,), jnp.float32),
+      "text": jax.ShapeDtypeStruct((batch_size, config.text_dim), jnp.float32),
+  }
+
+
+def _zero_inputs(config: ModelConfig):
+  shapes = input_shapes(config, 1)
+  return [jnp.zeros(shapes[k].shape, shapes[k].dtype) for k in ("x_t", "t", "uiv", "text")]
+
+
+def abstract_params(config: ModelConfig) -> dict:
+  """The variables' shapes and dtypes (jax.ShapeDtypeStruct tree), without allocating."""
+  return jax.eval_shape(lambda key: Denoiser(config).init(key, *_zero_inputs(config), train=False),
+                        jax.random.key(0))
+
+
+def init_params(config: ModelConfig, key: jax.Array) -> dict:
+  """Initialise the denoiser's variables ({'params': ...}) as PyTorch would.
+
+  Every conv / linear kernel and bias ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (PyTorch's default,
+  fan_in = k^3 * C_in or C_in of the layer), GroupNorm scale 1 and bias 0: the distribution the
+  modules' own initialisers use (`Denoiser(config).init`), drawn here as one flat uniform vector
+  sliced into the leaves, because XLA on CPU compiles hundreds of separately shaped RNG calls
+  very slowly (~15 s for the micro test model; this takes well under a second).
+
+  Args:
+    config: ModelConfig.
+    key: PRNG key.
+  Returns:
+    {'params': ...} float32 tree, same structure as `Denoiser(config).init(...)`.
+  """
+  abstract = abstract_params(config)
+  leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(abstract)
+  fan_in = {}
+  for path, leaf in leaves_with_path:
+    if path[-1].key == "kernel":
+      fan_in[tuple(k.key for k in path[:-1])] = math.prod(leaf.shape[:-1])
+  sizes = [math.prod(leaf.shape) for _, leaf in leaves_with_path]
+  flat = jax.random.uniform(key, (sum(sizes),), jnp.float32, -1.0, 1.0)
+  leaves, offset = [], 0
+  for (path, leaf), size in zip(leaves_with_path, sizes):
+    names = tuple(k.key for k in path)
+    chunk = flat[offset:offset + size].reshape(leaf.shape)
+    offset += size
+    if names[-1] == "scale":  # GroupNorm
+      leaves.append(jnp.ones(leaf.shape, leaf.dtype))
+    elif names[:-1] not in fan_in:  # GroupNorm bias
+      leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
+    else:
+      leaves.append((chunk / math.sqrt(fan_in[names[:-1]])).astype(leaf.dtype))
+  return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def count_params(tree) -> int:
+  """Total number of scalars in a pytree of arrays or ShapeDtypeStructs."""
+  return int(sum(math.prod(leaf.shape) for leaf in jax.tree_util.tree_leaves(tree)))
