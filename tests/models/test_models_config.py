@@ -26,6 +26,18 @@ def test_config_is_hashable_static_jit_argument():
   assert float(f(jnp.ones(()), cfg)) == 16.0
 
 
+def test_from_dict_and_ml_collections():
+  import ml_collections
+  cd = ml_collections.ConfigDict({"widths": [16, 32], "blocks_per_level": [1, 1],
+                                  "attention_levels": [1], "cond_widths": [16, 32, 64],
+                                  "grid_shape": [16, 16, 16], "num_frames": 16, "time_dim": 64,
+                                  "regression_hidden": 128})
+  assert ModelConfig.from_dict(cd) == get_preset("tiny")
+  assert ModelConfig.from_dict(cd.to_dict()) == get_preset("tiny")
+  with pytest.raises(ValueError, match="unknown field.*'width'"):
+    ModelConfig.from_dict({"width": 3})
+
+
 def test_lists_are_normalised_to_tuples():
   cfg = ModelConfig(grid_shape=[48, 48, 48], widths=[128, 256, 512, 1024],
                     cond_widths=[128, 256, 512, 1024, 2048], attention_levels=[1, 2, 3],

@@ -6,20 +6,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import MICRO, make_inputs
+from models_helpers import MICRO, make_inputs
 from uniinter_jax import diffusion as D
-from uniinter_jax.models import Denoiser, init_params, make_denoise_fn
+from uniinter_jax.models import Denoiser, abstract_params, init_params, make_denoise_fn
 
 SCHED = D.make_schedule("cosine", 1000)
 
 
-def _sampler(variables, uiv, text, key, *, w=None, scale=1.0, drop=("uiv", "text"), steps=4):
+def _sampler(variables, uiv, text, key, w, scale, *, guided, drop):
   fn = make_denoise_fn(Denoiser(MICRO), variables, uiv, text, target_scale=scale, drop=drop)
-  return D.ddim_sample(fn, SCHED, (uiv.shape[0], 2, 4, 8, 8, 8), key, num_steps=steps,
-                       guidance_weight=w)
+  return D.ddim_sample(fn, SCHED, (uiv.shape[0], 2, 4, 8, 8, 8), key, num_steps=4,
+                       guidance_weight=w if guided else None)
 
 
-_jit_sampler = jax.jit(_sampler, static_argnames=("w", "scale", "drop", "steps"))
+_compiled = jax.jit(_sampler, static_argnames=("guided", "drop"))
+
+
+def _jit_sampler(variables, uiv, text, key, *, w=None, scale=1.0, drop=("uiv", "text")):
+  """Jitted 4-step DDIM of the micro model; w and scale are traced (one compile per branch)."""
+  return _compiled(variables, uiv, text, key, jnp.float32(0.0 if w is None else w),
+                   jnp.float32(scale), guided=w is not None, drop=drop)
 
 
 def test_sampling_is_seeded_and_scaled(micro_variables):
@@ -45,10 +51,19 @@ def test_guidance_weights_0_and_1_are_the_unconditional_and_conditional_models(m
   np.testing.assert_allclose(_jit_sampler(micro_variables, uiv, text, key, w=0.0), uncond,
                              rtol=1e-4, atol=1e-7)
   assert not np.allclose(cond, uncond)
-  # Text-only guidance: the unconditional branch keeps the UIV.
-  text_only = _jit_sampler(micro_variables, uiv, text, key, w=0.0, drop=("text",))
-  np.testing.assert_allclose(text_only, _jit_sampler(micro_variables, uiv, jnp.zeros_like(text), key),
-                             rtol=1e-4, atol=1e-7)
+
+
+def test_text_only_unconditional_branch_keeps_the_uiv(micro_variables):
+  x_t, t, uiv, text = make_inputs(MICRO, 2)
+  model = Denoiser(MICRO)
+  fn = make_denoise_fn(model, micro_variables, uiv, text, target_scale=3.0, drop=("text",))
+  keep = jnp.array([True, False])
+  out = fn(x_t, t, keep)
+  cond = model.apply(micro_variables, x_t, t, uiv, text, train=False)
+  text_dropped = model.apply(micro_variables, x_t, t, uiv, jnp.zeros_like(text), train=False)
+  np.testing.assert_allclose(out[0], 3.0 * cond[0], rtol=1e-5, atol=1e-8)
+  np.testing.assert_allclose(out[1], 3.0 * text_dropped[1], rtol=1e-5, atol=1e-8)
+  assert not np.allclose(out[1], 3.0 * cond[1])
 
 
 def test_make_denoise_fn_rejects_unknown_conditions(micro_variables):
@@ -61,7 +76,7 @@ def test_init_params_torch_default_distribution_and_seed():
   v1 = init_params(MICRO, jax.random.key(0))
   v2 = init_params(MICRO, jax.random.key(0))
   v3 = init_params(MICRO, jax.random.key(1))
-  reference = Denoiser(MICRO).init(jax.random.key(0), *make_inputs(MICRO, 1), train=False)
+  reference = abstract_params(MICRO)  # the tree Denoiser(MICRO).init builds
   assert jax.tree_util.tree_structure(v1) == jax.tree_util.tree_structure(reference)
   p = v1["params"]
   conv = p["enc0_res0"]["conv1"]["conv"]

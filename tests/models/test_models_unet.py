@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import pathlib
+import re
 
 import chex
 import jax
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 from absl.testing import parameterized
 
-from conftest import MICRO, make_inputs
+from models_helpers import MICRO, make_inputs
 from uniinter_jax.models import (Denoiser, ModelConfig, fold_motion, fold_uiv, get_preset,
                                  init_params, unfold_motion)
 from uniinter_jax.models.convert import module_map, variables_from_torch, variables_to_torch
@@ -102,15 +103,23 @@ def _loss_grads(config, variables, inputs):
   return jax.jit(jax.value_and_grad(loss))(variables)
 
 
-def test_remat_and_chunked_attention_give_the_same_outputs_and_gradients(micro_variables):
-  """remat + query-chunked attention (24 queries per block, 64 tokens) against the plain model.
+def test_remat_and_chunked_attention_give_the_same_outputs_and_gradients():
+  """remat + query-chunked attention (100 queries per block) against the plain model.
   (chunked_attention alone is compared with the reference in test_models_attention.py.)"""
-  inputs = make_inputs(MICRO, 2)
-  ref_loss, ref_grads = _loss_grads(MICRO.replace(attention_impl="xla"), micro_variables, inputs)
-  cfg = MICRO.replace(remat=True, attention_impl="chunked", attention_chunk_size=24)
-  loss, grads = _loss_grads(cfg, micro_variables, inputs)
+  one_level = MICRO.replace(widths=(8,), blocks_per_level=(1,), attention_levels=(0,),
+                            cond_widths=(8, 16))  # attention over 8^3 = 512 and 4^3 tokens
+  variables = init_params(one_level, jax.random.key(0))
+  inputs = make_inputs(one_level, 2)
+  ref_loss, ref_grads = _loss_grads(one_level.replace(attention_impl="xla"), variables, inputs)
+  cfg = one_level.replace(remat=True, attention_impl="chunked", attention_chunk_size=100)
+  loss, grads = _loss_grads(cfg, variables, inputs)
   np.testing.assert_allclose(loss, ref_loss, rtol=1e-5)
   chex.assert_trees_all_close(grads, ref_grads, rtol=1e-4, atol=1e-6)
+  # remat really wraps the blocks: one checkpoint per residual / attention block.
+  count = lambda c: len(re.findall(r"\b(?:checkpoint|remat\d*)\[", str(jax.make_jaxpr(
+      lambda v: Denoiser(c).apply(v, *inputs, train=False))(variables))))
+  # 4 residual + 3 attention blocks; the chunked attention at 8^3 adds its own block checkpoint.
+  assert count(cfg.replace(remat=False)) == 1 and count(cfg) == 1 + 7
 
 
 def test_multi_head_changes_attention_but_not_parameters(micro_variables):
@@ -130,7 +139,7 @@ def test_dropout_needs_train_and_a_key(micro_variables):
   np.testing.assert_array_equal(eval_a, apply(cfg, micro_variables, inputs))
   np.testing.assert_allclose(eval_a, apply(MICRO, micro_variables, inputs), rtol=1e-6)
   train = lambda seed: apply(cfg, micro_variables, inputs, train=True,
-                             rngs={"dropout": jax.random.key(seed)})
+                             rngs={"dropout": jax.random.key(seed, impl="rbg")})
   np.testing.assert_array_equal(train(1), train(1))
   assert not np.allclose(train(1), train(2))
   assert not np.allclose(train(1), eval_a)

@@ -17,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax.numpy as jnp
+
 REPRESENTATIONS = ("heatmap", "regression")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked")
@@ -121,8 +123,20 @@ class ModelConfig:
   @property
   def compute_dtype(self):
     """The jnp dtype of activations."""
-    import jax.numpy as jnp  # local: keep the config importable without touching jax state
     return jnp.bfloat16 if self.dtype == "bfloat16" else jnp.float32
+
+  @classmethod
+  def from_dict(cls, values) -> "ModelConfig":
+    """Build from a mapping (a dict, or an ml_collections ConfigDict via `.to_dict()` or as is).
+
+    Missing fields keep their defaults; an unknown key raises ValueError listing the fields.
+    """
+    values = dict(values.to_dict() if hasattr(values, "to_dict") else values)
+    unknown = sorted(set(values) - set(cls.__dataclass_fields__))
+    if unknown:
+      raise ValueError(f"ModelConfig.from_dict: unknown field(s) {unknown}; known: "
+                       f"{sorted(cls.__dataclass_fields__)}")
+    return cls(**values)
 
   def replace(self, **changes) -> "ModelConfig":
     """A copy with `changes` applied (validated again)."""
