@@ -1,0 +1,1 @@
+"""Plots of motion and interaction entities (needs matplotlib: `pip install -e ".[viz]"`)."""
