@@ -1,0 +1,1 @@
+"""Evaluation: the peers' metrics (`metrics`), evaluators and protocols."""
