@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-SUITES = ("ops", "model")
+SUITES = ("ops", "model", "train")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,74 @@
+"""Training throughput: `python -m experiments.benchmark train [--scales=tiny,small] [--steps=3]`.
+
+For each scale, a fresh worker process builds the `unified:<scale>` config on the synthetic
+data, compiles the jitted train step (state donated, batch sharded over all devices) and
+times `--steps` steps after one warm-up step. Prints samples/s (data loading included and
+excluded) and the peak resident-memory growth of the worker.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from experiments.benchmarks import _measure
+
+
+def _worker(scale: str, steps: int) -> dict:
+  import jax
+  from experiments.configs import base
+  from uniinter_jax.train import Setup, create_state, make_train_step
+  from uniinter_jax.train import data as data_lib, sharding
+  _measure.reset_peak()
+  rss0 = _measure._status_kib("VmRSS")
+  config = base.get_config("unified", scale)
+  setup = Setup.from_config(config)
+  mesh = sharding.make_mesh()
+  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
+  loader, _ = data_lib.make_loader(config, batch_size=int(config.train.batch_size))
+  state = jax.jit(lambda: create_state(setup, 0), out_shardings=rep)()
+  step = jax.jit(make_train_step(setup), in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+  t0 = time.perf_counter()
+  state, m = step(state, sharding.host_batch_to_global(next(loader), mesh))
+  jax.block_until_ready(m)
+  compile_s = time.perf_counter() - t0
+  batches = [sharding.host_batch_to_global(next(loader), mesh) for _ in range(steps)]
+  t0 = time.perf_counter()
+  for b in batches:
+    state, m = step(state, b)
+  jax.block_until_ready(m)
+  dt = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  for _ in range(steps):
+    state, m = step(state, sharding.host_batch_to_global(next(loader), mesh))
+  jax.block_until_ready(m)
+  dt_data = time.perf_counter() - t0
+  b = int(config.train.batch_size)
+  return {"scale": scale, "batch": b, "steps": steps, "compile_and_first_step_s": compile_s,
+          "step_s": dt / steps, "samples_per_s": b * steps / dt, "samples_per_s_with_data": b * steps / dt_data,
+          "peak_rss_growth_bytes": (_measure._status_kib("VmHWM") - rss0) * 1024,
+          "device": str(jax.devices()[0].platform), "num_devices": jax.device_count()}
+
+
+def main(argv: list[str]) -> int:
+  p = argparse.ArgumentParser(prog="python -m experiments.benchmark train")
+  p.add_argument("--scales", default="tiny,small")
+  p.add_argument("--steps", type=int, default=3)
+  p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+  a = p.parse_args(argv)
+  if a.worker:
+    print(json.dumps(_worker(a.worker, a.steps)))
+    return 0
+  print("| scale | batch | device | train samples/s | with data loading | step | compile + first step | peak memory |")
+  print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+  for scale in a.scales.split(","):
+    r = _measure.run_worker("experiments.benchmarks.train", ["--worker", scale, "--steps", str(a.steps)])
+    print(f"| {scale} | {r['batch']} | {r['device']} x{r['num_devices']} | {r['samples_per_s']:.2f} | "
+          f"{r['samples_per_s_with_data']:.2f} | {r['step_s']:.2f} s | {r['compile_and_first_step_s']:.1f} s | "
+          f"{_measure.fmt_bytes(r['peak_rss_growth_bytes'])} |", flush=True)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main(sys.argv[1:]))

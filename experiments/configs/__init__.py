@@ -1,0 +1,1 @@
+"""ml_collections training configs (issue 5)."""

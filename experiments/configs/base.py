@@ -1,0 +1,114 @@
+"""Shared ml_collections config for training (issue 5).
+
+`get_config(task, scale)` returns the paper's hyper-parameters (Adam, lr 3e-5 decayed
+linearly to 0 over 500k steps, batch 32, sigma 3, T = 40, grid 48^3, lambda
+0.1/0.1/0.1/1) for scale 'paper', and CPU-sized variants for 'small' and 'tiny'.
+Task files (hoi.py, hhi.py, hsi.py, unified.py) call it; select a scale with the
+suffix of `--config=experiments/configs/hoi.py:tiny`.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import ml_collections
+
+from uniinter_jax.models import get_preset
+
+SCALES = ("tiny", "small", "paper")
+TASK_MIX = {"hoi": ("hoi",), "hhi": ("hhi",), "hsi": ("hsi",), "unified": ("hoi", "hhi", "hsi")}
+
+
+def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.ConfigDict:
+  """The training config of `task` (hoi|hhi|hsi|unified) at `scale` (tiny|small|paper)."""
+  scale = (scale or "paper").strip()
+  if scale not in SCALES:
+    raise ValueError(f"config scale: expected one of {SCALES}, got {scale!r} "
+                     f"(use --config=experiments/configs/{task}.py:tiny)")
+  if task not in TASK_MIX:
+    raise ValueError(f"config task: expected one of {tuple(TASK_MIX)}, got {task!r}")
+  c = ml_collections.ConfigDict()
+  c.name = f"{task}:{scale}"
+  c.task = task
+  c.scale = scale
+  c.seed = 0
+
+  # Model: every ModelConfig field (so any can be overridden from the command line).
+  model = get_preset(scale)
+  c.model = ml_collections.ConfigDict(dataclasses.asdict(model))
+
+  c.diffusion = ml_collections.ConfigDict()
+  c.diffusion.schedule = "cosine"
+  c.diffusion.num_steps = 1000
+  c.diffusion.target_scale = 1.0  # official: 1.0
+  c.diffusion.sigma = 3.0  # heatmap std in voxels
+  c.diffusion.heatmap_eps = 0.0
+  c.diffusion.p_drop_uiv = 0.0  # condition dropout (classifier-free guidance)
+  c.diffusion.p_drop_text = 0.0
+
+  c.loss = ml_collections.ConfigDict()
+  c.loss.variant = "paper"  # paper | official
+  c.loss.units = "metres"
+  c.loss.rec_weight = 1.0
+  c.loss.pos_weight = 0.1
+  c.loss.vel_weight = 0.1
+  c.loss.sk_weight = 0.1
+  c.loss.ori_weight = 1.0
+
+  c.optim = ml_collections.ConfigDict()
+  c.optim.lr = 3e-5
+  c.optim.end_lr = 0.0  # linear decay to this over train.num_steps
+  c.optim.warmup_steps = 0
+  c.optim.b1 = 0.9
+  c.optim.b2 = 0.999
+  c.optim.eps = 1e-8
+  c.optim.clip_norm = 0.0  # 0: no clipping
+  c.optim.ema_decay = 0.9999
+
+  c.train = ml_collections.ConfigDict()
+  c.train.num_steps = 500_000
+  c.train.batch_size = 32  # global batch, over all processes and devices
+  c.train.checkpoint_every = 5000
+  c.train.keep_checkpoints = 3
+  c.train.log_every = 100
+  c.train.stop_at = 0  # > 0: stop (with a checkpoint) at this step, e.g. to test resume
+  c.train.async_checkpoints = False
+
+  c.data = ml_collections.ConfigDict()
+  c.data.root = ""  # empty: $UNIINTER_DATA or the synthetic benchmark
+  c.data.source = "auto"  # auto | synthetic | official
+  c.data.tasks = TASK_MIX[task]
+  c.data.include_compound = False  # synthetic only
+  c.data.mixing = "task"  # task (1:1:1) | official (dataset repeats)
+  c.data.synthetic_sequences = 64
+  c.data.synthetic_frames = 60
+  c.data.synthetic_seed = 0
+  c.data.random_crop = False
+  c.data.yaw_augment = True
+  c.data.num_workers = 0
+  # -1: sized for the source (synthetic: 512/256/1024/0; official: the pipeline defaults).
+  c.data.max_human_points = -1
+  c.data.max_object_points = -1
+  c.data.max_scene_points = -1
+  c.data.max_dynamic_scene_points = -1
+  c.data.text_encoder = "hash"
+  c.data.text_cache = ""
+
+  if scale == "tiny":
+    c.train.batch_size = 4
+    c.train.num_steps = 200
+    c.train.checkpoint_every = 100
+    c.train.log_every = 10
+    c.optim.lr = 1e-3
+    c.optim.ema_decay = 0.99
+    c.optim.clip_norm = 1.0
+    c.diffusion.sigma = 1.0
+  elif scale == "small":
+    c.train.batch_size = 8
+    c.train.num_steps = 2000
+    c.train.checkpoint_every = 500
+    c.train.log_every = 20
+    c.optim.lr = 3e-4
+    c.optim.ema_decay = 0.999
+    c.optim.clip_norm = 1.0
+    c.diffusion.sigma = 1.0
+  return c

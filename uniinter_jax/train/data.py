@@ -1,0 +1,92 @@
+"""The training data of a config: synthetic benchmark or the official datasets, mixed
+1:1:1 by task (or with the official dataset repeats), as a resumable `Loader`."""
+from __future__ import annotations
+
+import os
+
+from uniinter_jax.data import loader as loader_lib
+from uniinter_jax.data import mixing, pipeline, synthetic
+from uniinter_jax.text import HashTextEncoder, TextFeatureCache
+
+OFFICIAL_CLASSES = {"hoi": ("manip", "behave"), "hhi": ("ntu", "chi3d"), "hsi": ("trumans",)}
+SYNTHETIC_POINTS = {"max_human_points": 512, "max_object_points": 256, "max_scene_points": 1024,
+                    "max_dynamic_scene_points": 0}
+
+
+def resolve_source(config) -> tuple[str, str | None]:
+  """('synthetic' | 'official', data root or None)."""
+  root = config.data.root or os.environ.get("UNIINTER_DATA") or None
+  source = config.data.source
+  if source not in ("auto", "synthetic", "official"):
+    raise ValueError(f"data.source: expected auto, synthetic or official, got {source!r}")
+  if source == "auto":
+    source = "official" if root else "synthetic"
+  if source == "official" and not root:
+    raise ValueError("data.source=official needs data.root (or $UNIINTER_DATA)")
+  return source, root
+
+
+def pipeline_config(config, source: str) -> pipeline.PipelineConfig:
+  d = config.data
+  kw = {}
+  defaults = SYNTHETIC_POINTS if source == "synthetic" else {}
+  for f in SYNTHETIC_POINTS:
+    v = int(d[f])
+    if v >= 0:
+      kw[f] = v
+    elif f in defaults:
+      kw[f] = defaults[f]
+  return pipeline.PipelineConfig(num_frames=int(config.model.num_frames), random_crop=bool(d.random_crop),
+                                 yaw_augment=bool(d.yaw_augment), **kw)
+
+
+def datasets(config, source: str, root: str | None, split: str = "train") -> list:
+  tasks = list(config.data.tasks)
+  if source == "synthetic":
+    if config.data.include_compound and "compound" not in tasks:
+      tasks.append("compound")
+    cfg = synthetic.SyntheticConfig(sequences_per_task=int(config.data.synthetic_sequences),
+                                    num_frames=max(int(config.data.synthetic_frames), int(config.model.num_frames), 40),
+                                    seed=int(config.data.synthetic_seed), tasks=tuple(tasks))
+    return list(synthetic.make_datasets(cfg, split).values())
+  from uniinter_jax.data import official
+  out = []
+  for task in tasks:
+    for cls in OFFICIAL_CLASSES[task]:
+      out.append(_wrap_official(official.make_reader(cls, root, split), cls, task))
+  return out
+
+
+def _wrap_official(reader, dataset: str, task: str):
+  class _Indexable:
+    """An indexable view of a reader: len, [i] -> Sample, with dataset / task names."""
+    def __init__(self):
+      self.dataset, self.task = dataset, task
+
+    def __len__(self):
+      return len(reader)
+
+    def __getitem__(self, i):
+      return reader.read(int(i))
+  return _Indexable()
+
+
+def make_loader(config, *, batch_size: int, process_index: int = 0, process_count: int = 1,
+                split: str = "train") -> tuple[loader_lib.Loader, str]:
+  """(Loader over the config's tasks, a one-line description of the data)."""
+  source, root = resolve_source(config)
+  ds = datasets(config, source, root, split)
+  weights = tuple((t, 1.0) for t in sorted({d.task for d in ds}))
+  mix = mixing.MixingConfig.official() if config.data.mixing == "official" else mixing.MixingConfig("task", weights)
+  if config.data.text_encoder != "hash":
+    raise NotImplementedError(f"data.text_encoder={config.data.text_encoder!r}: only 'hash' is available yet")
+  text = TextFeatureCache(HashTextEncoder(dim=int(config.model.text_dim)), config.data.text_cache or None)
+  loader = loader_lib.Loader(ds, mix, pipeline_config(config, source), batch_size, int(config.seed),
+                             train=(split == "train"), text=text, process_index=process_index,
+                             process_count=process_count, num_workers=int(config.data.num_workers))
+  if source == "synthetic":
+    desc = (f"data: no data root given, training on the synthetic benchmark "
+            f"({', '.join(sorted({d.task for d in ds}))}, {len(ds[0])} sequences per task)")
+  else:
+    desc = f"data: official datasets from {root}: " + ", ".join(f"{d.dataset}({len(d)})" for d in ds)
+  return loader, desc

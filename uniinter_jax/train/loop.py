@@ -1,0 +1,163 @@
+"""The training loop behind `python -m experiments.train`.
+
+`train(config, workdir)` builds the data, the mesh and the state, resumes from the latest
+checkpoint in `workdir` if there is one, runs `jax.jit(train_step)` (state replicated and
+donated, batch sharded over ('data',)) and writes checkpoints, TensorBoard events,
+metrics.jsonl and a progress line. SIGTERM / Ctrl-C save a checkpoint and stop cleanly.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import jax
+import numpy as np
+
+from uniinter_jax.models import count_params
+from uniinter_jax.train import checkpoint as ckpt_lib
+from uniinter_jax.train import data as data_lib
+from uniinter_jax.train import logging as log_lib
+from uniinter_jax.train import sharding
+from uniinter_jax.train.setup import Setup
+from uniinter_jax.train.state import create_state
+from uniinter_jax.train.step import make_train_step
+
+# Rough CPU cost of one paper-scale training sample (fwd + bwd ~ 3 x 4.6 TFLOP, ~100 GFLOP/s).
+PAPER_CPU_SECONDS_PER_SAMPLE = 3 * 4611e9 / 100e9
+
+
+class NonFiniteLossError(FloatingPointError):
+  pass
+
+
+class _Stop:
+  """Turns SIGTERM / SIGINT into a flag the loop checks after each step."""
+
+  def __init__(self):
+    self.signal = None
+    self._old = {}
+
+  def __enter__(self):
+    for s in (signal.SIGTERM, signal.SIGINT):
+      try:
+        self._old[s] = signal.signal(s, self._handle)
+      except ValueError:  # not the main thread
+        pass
+    return self
+
+  def _handle(self, signum, frame):
+    if self.signal is not None:  # second signal: give up at once
+      raise KeyboardInterrupt
+    self.signal = signum
+
+  def __exit__(self, *exc):
+    for s, h in self._old.items():
+      signal.signal(s, h)
+
+
+def _say(msg: str) -> None:
+  if jax.process_index() == 0:
+    print(msg, flush=True)
+
+
+def cpu_warning(config) -> str | None:
+  """The expected cost of a paper-scale run on a CPU backend (None otherwise)."""
+  if jax.default_backend() != "cpu" or config.scale != "paper":
+    return None
+  per_step = PAPER_CPU_SECONDS_PER_SAMPLE * int(config.train.batch_size)
+  total = per_step * int(config.train.num_steps)
+  return (f"warning: paper scale on a CPU backend: ~{per_step / 60:.0f} min per step of batch "
+          f"{config.train.batch_size}, ~{total / 86400 / 365:.0f} years for {config.train.num_steps} steps; "
+          f"use --config=experiments/configs/{config.task}.py:tiny for a CPU run")
+
+
+def _abs_sum(tree) -> float:
+  """sum |p| over a replicated tree (a cheap checksum that every process can compute)."""
+  leaves = [np.abs(np.asarray(jax.device_get(x.addressable_data(0) if hasattr(x, "addressable_data") else x),
+                              np.float64)).sum() for x in jax.tree_util.tree_leaves(tree)]
+  return float(sum(leaves))
+
+
+def train(config, workdir: str, *, verbose: bool = True) -> dict:
+  """Runs (or resumes) training. Returns {'step', 'metrics' (last logged), 'state'}."""
+  os.makedirs(workdir, exist_ok=True)
+  warn = cpu_warning(config)
+  if warn:
+    _say(warn)
+  setup = Setup.from_config(config)
+  mesh = sharding.make_mesh()
+  per_process = sharding.check_batch_size(int(config.train.batch_size), mesh)
+  loader, desc = data_lib.make_loader(config, batch_size=per_process, process_index=jax.process_index(),
+                                      process_count=jax.process_count())
+  _say(desc)
+  if jax.process_index() == 0:
+    with open(os.path.join(workdir, "config.json"), "w") as f:
+      f.write(config.to_json_best_effort(indent=2))
+
+  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
+  seed = int(config.seed)
+  init = jax.jit(lambda: create_state(setup, seed), out_shardings=rep)
+  abstract = ckpt_lib.abstract_with_shardings(jax.eval_shape(lambda: create_state(setup, seed)), rep)
+  ckpt = ckpt_lib.Checkpointer(workdir, config, keep=int(config.train.keep_checkpoints),
+                               async_save=bool(config.train.async_checkpoints))
+  latest = ckpt.latest_step()
+  if latest is not None:
+    state, loader_state = ckpt.restore(latest, abstract)
+    loader.restore(loader_state)
+    _say(f"resumed from {ckpt.directory} step {latest}")
+  else:
+    state = init()
+  start = int(jax.device_get(state.step))
+  num_steps = int(config.train.num_steps)
+  stop_at = int(config.train.get("stop_at", 0)) or num_steps
+  end = min(num_steps, stop_at)
+  _say(f"model {config.model.get('representation', 'heatmap')}: {count_params(state.params):,} parameters, "
+       f"{mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
+       f"{config.train.batch_size}, steps {start} -> {end}")
+
+  step_fn = make_train_step(setup)
+  p_step = jax.jit(step_fn, in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+  logger = log_lib.MetricsLogger(workdir, enabled=(jax.process_index() == 0))
+  progress = log_lib.Progress(num_steps, start, enabled=verbose and jax.process_index() == 0)
+  every_ckpt, every_log = int(config.train.checkpoint_every), int(config.train.log_every)
+  last_metrics, t_log, n_log = {}, time.perf_counter(), 0
+  step = start
+  saved_at = latest
+  try:
+    with _Stop() as stop:
+      while step < end:
+        batch = sharding.host_batch_to_global(next(loader), mesh)
+        state, metrics = p_step(state, batch)
+        step += 1
+        n_log += 1
+        m = jax.device_get(metrics)
+        if not m["finite"] or not np.isfinite(m["loss"]):
+          raise NonFiniteLossError(
+              f"non-finite loss {float(m['loss'])} (grad norm {float(m['grad_norm'])}) at step {step}; stopping, "
+              f"the last good checkpoint (step {saved_at}) in {ckpt.directory} is kept")
+        if step % every_log == 0 or step == end:
+          dt = time.perf_counter() - t_log
+          sps = n_log / dt if dt > 0 else 0.0
+          last_metrics = {k: float(v) for k, v in m.items()}
+          last_metrics["steps_per_s"] = sps
+          last_metrics["samples_per_s"] = sps * int(config.train.batch_size)
+          logger.write(step, last_metrics)
+          progress.update(step, last_metrics["loss"], sps)
+          t_log, n_log = time.perf_counter(), 0
+        if step % every_ckpt == 0 or step == end or stop.signal is not None:
+          ckpt.save(step, state, loader.state())
+          saved_at = step
+        if stop.signal is not None:
+          _say(f"\nsignal {stop.signal}: saved step {step} to {ckpt.directory}, stopping")
+          break
+  finally:
+    progress.close()
+    ckpt.close()
+    logger.close()
+    loader.close()
+  final = {"step": step, **last_metrics, "param_abs_sum": _abs_sum(state.params)}
+  with open(os.path.join(workdir, f"final_metrics.process{jax.process_index()}.json"), "w") as f:
+    json.dump(final, f, indent=2)
+  return {"step": step, "metrics": last_metrics, "state": state}

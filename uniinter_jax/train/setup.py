@@ -1,0 +1,126 @@
+"""From an ml_collections training config to the static objects of a run.
+
+`Setup.from_config(config)` gathers everything the step needs at trace time (model config,
+grid, diffusion schedule, loss config, optimiser) and a fingerprint that identifies the
+parameters a checkpoint holds.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import optax
+
+from uniinter_jax import diffusion
+from uniinter_jax.grid import Grid
+from uniinter_jax.losses import LossConfig
+from uniinter_jax.models import ModelConfig
+
+
+def _get(config, dotted: str, default=None):
+  node = config
+  for part in dotted.split("."):
+    if node is None or part not in node:
+      return default
+    node = node[part]
+  return node
+
+
+def model_config(config) -> ModelConfig:
+  """ModelConfig from `config.model` (every field of the dataclass)."""
+  values = config.model.to_dict() if hasattr(config.model, "to_dict") else dict(config.model)
+  return ModelConfig.from_dict(values)
+
+
+def grid_for(model: ModelConfig) -> Grid:
+  """The paper's physical extent at the model's resolution (48^3: `Grid.paper()`)."""
+  shape = tuple(model.grid_shape)
+  if len(set(shape)) != 1:
+    raise ValueError(f"model.grid_shape: expected a cube (n, n, n), got {shape}")
+  return Grid.paper() if shape[0] == 48 else Grid.like_paper(shape[0])
+
+
+def loss_config(config) -> LossConfig:
+  """LossConfig from `config.loss` (variant paper|official and the lambdas)."""
+  l = config.loss
+  if l.variant == "official":
+    return LossConfig.official()
+  return LossConfig(variant=l.variant, units=l.units, rec_weight=float(l.rec_weight),
+                    pos_weight=float(l.pos_weight), vel_weight=float(l.vel_weight),
+                    sk_weight=float(l.sk_weight), ori_weight=float(l.ori_weight))
+
+
+def learning_rate(config) -> optax.Schedule:
+  """Linear decay from optim.lr to optim.end_lr over train.num_steps (optional warmup)."""
+  o, n = config.optim, int(config.train.num_steps)
+  warm = int(o.get("warmup_steps", 0))
+  decay = optax.linear_schedule(float(o.lr), float(o.end_lr), max(n - warm, 1))
+  if warm <= 0:
+    return decay
+  return optax.join_schedules([optax.linear_schedule(0.0, float(o.lr), warm), decay], [warm])
+
+
+def optimizer(config) -> optax.GradientTransformation:
+  """optax.chain(clip_by_global_norm (if optim.clip_norm > 0), adam(linear schedule))."""
+  o = config.optim
+  parts = []
+  if float(o.clip_norm) > 0:
+    parts.append(optax.clip_by_global_norm(float(o.clip_norm)))
+  parts.append(optax.adam(learning_rate(config), b1=float(o.b1), b2=float(o.b2), eps=float(o.eps)))
+  return optax.chain(*parts)
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+  """The static side of a run (hashable pieces are safe to close over in jit)."""
+  model: ModelConfig
+  grid: Grid
+  schedule: diffusion.Schedule
+  loss: LossConfig
+  tx: optax.GradientTransformation
+  lr: optax.Schedule
+  sigma: float
+  heatmap_eps: float
+  target_scale: float
+  p_drop_uiv: float
+  p_drop_text: float
+  ema_decay: float
+
+  @classmethod
+  def from_config(cls, config) -> "Setup":
+    model = model_config(config)
+    d = config.diffusion
+    return cls(model=model, grid=grid_for(model),
+               schedule=diffusion.make_schedule(d.schedule, int(d.num_steps)),
+               loss=loss_config(config), tx=optimizer(config), lr=learning_rate(config),
+               sigma=float(d.sigma), heatmap_eps=float(d.heatmap_eps), target_scale=float(d.target_scale),
+               p_drop_uiv=float(d.p_drop_uiv), p_drop_text=float(d.p_drop_text),
+               ema_decay=float(config.optim.ema_decay))
+
+
+def fingerprint(config) -> dict:
+  """What must match for a checkpoint's parameters to mean anything in this run:
+  the full model config, the grid and the diffusion length (JSON-able)."""
+  model = model_config(config)
+  grid = grid_for(model)
+  out = {"model": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(model).items()},
+         "grid": {"shape": list(grid.shape), "voxel_size": [float(v) for v in grid.voxel_size],
+                  "min_bound": [float(v) for v in grid.min_bound]},
+         "diffusion_steps": int(config.diffusion.num_steps)}
+  return json.loads(json.dumps(out))
+
+
+def fingerprint_diff(saved: dict, current: dict) -> list[str]:
+  """Human-readable differences between two fingerprints (empty when equal)."""
+  diffs = []
+
+  def walk(a, b, path):
+    if isinstance(a, dict) and isinstance(b, dict):
+      for k in sorted(set(a) | set(b)):
+        walk(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{path}.{k}" if path else k)
+    elif a != b and not (isinstance(a, (int, float)) and isinstance(b, (int, float)) and np.isclose(a, b)):
+      diffs.append(f"{path}: checkpoint {a!r} vs config {b!r}")
+
+  walk(saved, current, "")
+  return diffs

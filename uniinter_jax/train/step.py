@@ -1,0 +1,130 @@
+"""The pure training step: `train_step(state, batch, *, axis_name=None) -> (state, metrics)`.
+
+Inside the step (all on device): padded points -> UIV (`pipeline.model_inputs`) ->
+Gaussian heatmap targets -> diffusion noising at t ~ U{1, N-1} -> Denoiser (x0 prediction)
+-> soft-argmax decode -> `losses.total` -> grads -> optax -> EMA.
+
+Sharding invariance: every random draw of sample b comes from
+fold_in(fold_in(state.rng, state.step), sample_id[b]) where sample_id is the loader's
+global draw index (`batch['draw']`, or the sample's global position), and the loss is the
+mean over samples of per-sample losses. So a global batch gives the same loss and
+update whether it runs as one jit program, sharded over devices, or split under
+`jax.pmap` / `shard_map` with `axis_name` (gradients and metrics are `pmean`-ed).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from uniinter_jax import diffusion, heatmap, losses
+from uniinter_jax.data import pipeline
+from uniinter_jax.models import Denoiser
+from uniinter_jax.train.setup import Setup
+from uniinter_jax.train.state import TrainState
+
+# Host arrays the step reads (strings never go to the device).
+DEVICE_KEYS = tuple(pipeline.ARRAY_KEYS) + ("text_features", "draw")
+
+
+def _sample_ids(batch: dict, axis_name) -> jax.Array:
+  """int32[B] global sample ids (the loader's draw index, or the global position)."""
+  if "draw" in batch:
+    return jnp.asarray(batch["draw"]).astype(jnp.int32)
+  b = batch["joints"].shape[0]
+  offset = 0 if axis_name is None else jax.lax.axis_index(axis_name) * b
+  return (offset + jnp.arange(b)).astype(jnp.int32)
+
+
+def _per_sample_draws(key, ids, x0_shape, num_steps: int):
+  """Per-sample (t int32[B], noise f32[B, ...], u_uiv f32[B], u_text f32[B])."""
+  def one(i):
+    k = jax.random.fold_in(key, i)
+    kt, kn, ku, kx = jax.random.split(k, 4)
+    t = jax.random.randint(kt, (), 1, num_steps, dtype=jnp.int32)
+    noise = jax.random.normal(kn, x0_shape, jnp.float32)
+    return t, noise, jax.random.uniform(ku, ()), jax.random.uniform(kx, ())
+  return jax.vmap(one)(ids)
+
+
+def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *, train: bool = True):
+  """Loss and metrics of one (local) batch.
+
+  batch: ARRAY_KEYS arrays with a leading batch axis B plus text_features f32[B, D].
+  Returns (loss scalar = mean of per-sample losses, {loss terms: scalars}).
+  """
+  cfg, grid = setup.model, setup.grid
+  inputs = pipeline.model_inputs(grid, batch)
+  joints, mask, uiv = inputs["joints"], inputs["mask"], inputs["uiv"]
+  text = jnp.asarray(batch["text_features"], jnp.float32)
+  b = joints.shape[0]
+  if cfg.representation == "heatmap":
+    target_hm = heatmap.gaussian_heatmap(joints, grid, setup.sigma, eps=setup.heatmap_eps)
+    x0 = diffusion.heatmap_to_diffusion(target_hm, setup.target_scale)
+  elif cfg.representation == "regression":
+    target_hm = None
+    x0 = diffusion.normalize_voxel_coords(grid.world_to_voxel(joints), grid.shape)
+  else:
+    raise NotImplementedError(f"model.representation={cfg.representation!r}")
+  t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps)
+  x_t = diffusion.q_sample(setup.schedule, x0, t, noise)
+  if setup.p_drop_uiv > 0 or setup.p_drop_text > 0:
+    uiv, text = diffusion.mask_conditions(uiv, text, u_uiv >= setup.p_drop_uiv, u_text >= setup.p_drop_text)
+  rngs = {"dropout": jax.random.fold_in(key, -1)} if (train and cfg.dropout > 0) else None
+  out = Denoiser(cfg).apply(params, x_t, t, uiv, text, train=train, rngs=rngs)
+  if cfg.representation == "heatmap":
+    pred_hm = out  # softmax per (t, k): the x0 prediction in heatmap space
+    pred_joints = heatmap.decode(pred_hm, grid)
+  else:
+    pred_hm = None
+    pred_joints = grid.voxel_to_world(diffusion.denormalize_voxel_coords(out, grid.shape))
+
+  def per_sample(pj, tj, m, ph, th):
+    return losses.total(pj, tj, grid, pred_heatmap=ph, target_heatmap=th, mask=m, config=setup.loss)
+
+  if pred_hm is None:
+    sample_loss, terms = jax.vmap(lambda pj, tj, m: per_sample(pj, tj, m, None, None))(pred_joints, joints, mask)
+  else:
+    sample_loss, terms = jax.vmap(per_sample)(pred_joints, joints, mask, pred_hm, target_hm)
+  metrics = {f"loss_{k}": jnp.mean(v) for k, v in terms.items()}
+  metrics["valid_fraction"] = jnp.mean(mask.astype(jnp.float32))
+  metrics["mpjpe"] = jnp.mean(jnp.linalg.norm(pred_joints - joints, axis=-1))
+  del b
+  return jnp.mean(sample_loss), metrics
+
+
+def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None):
+  """One update. Pure; with `axis_name`, gradients and metrics are averaged over that axis
+  (run under jax.pmap / shard_map); without it, `batch` is the global batch (jax.jit).
+
+  Returns (new_state, metrics): metrics are scalars (loss, loss_<term>, grad_norm, lr,
+  mpjpe, valid_fraction, finite). A non-finite loss leaves the state unchanged (finite = 0)
+  so the caller can stop with the last good state.
+  """
+  key = jax.random.fold_in(state.rng, state.step)
+  ids = _sample_ids(batch, axis_name)
+  (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, setup, batch, key, ids)
+  metrics["loss"] = loss
+  if axis_name is not None:
+    grads = jax.lax.pmean(grads, axis_name)
+    metrics = jax.lax.pmean(metrics, axis_name)
+  metrics["grad_norm"] = optax.global_norm(grads)
+  metrics["lr"] = jnp.asarray(setup.lr(state.step), jnp.float32)
+  updates, opt_state = setup.tx.update(grads, state.opt_state, state.params)
+  params = optax.apply_updates(state.params, updates)
+  d = setup.ema_decay
+  ema = jax.tree_util.tree_map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
+  new = state.replace(params=params, opt_state=opt_state, ema_params=ema, step=state.step + 1)
+  finite = jnp.isfinite(metrics["loss"]) & jnp.isfinite(metrics["grad_norm"])
+  new = jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, state)
+  metrics["finite"] = finite.astype(jnp.float32)
+  return new, metrics
+
+
+def make_train_step(setup: Setup) -> Callable:
+  """`train_step(state, batch, *, axis_name=None)` with `setup` bound (not yet jitted)."""
+  def step(state, batch, *, axis_name=None):
+    return train_step(setup, state, batch, axis_name=axis_name)
+  return step
