@@ -3,6 +3,8 @@
 Suites (each prints ratios against a reference measured in the same run):
   ops    UIV construction, Gaussian heatmap targets and decoding (issue 2).
   model  denoiser parameters, FLOPs, forward / forward+backward time and memory (issue 3).
+  train  training samples/s and peak memory for tiny and small (issue 5).
+  data   the host pipeline's samples/s next to training samples/s (issue 4).
 
 Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
 """
@@ -11,7 +13,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-SUITES = ("ops", "model", "train")
+SUITES = ("ops", "model", "train", "data")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,7 +6,7 @@ import os
 
 from uniinter_jax.data import loader as loader_lib
 from uniinter_jax.data import mixing, pipeline, synthetic
-from uniinter_jax.text import HashTextEncoder, TextFeatureCache
+from uniinter_jax.text import TextEncoder, TextFeatureCache, get_encoder
 
 OFFICIAL_CLASSES = {"hoi": ("manip", "behave"), "hhi": ("ntu", "chi3d"), "hsi": ("trumans",)}
 SYNTHETIC_POINTS = {"max_human_points": 512, "max_object_points": 256, "max_scene_points": 1024,
@@ -71,6 +71,12 @@ def _wrap_official(reader, dataset: str, task: str):
   return _Indexable()
 
 
+def text_encoder(config) -> TextEncoder:
+  """The config's text encoder (`data.text_encoder`, width `model.text_dim`)."""
+  return get_encoder(str(config.data.text_encoder), int(config.model.text_dim),
+                     weights_path=str(config.data.get("text_weights", "")) or None)
+
+
 def make_loader(config, *, batch_size: int, process_index: int = 0, process_count: int = 1,
                 split: str = "train") -> tuple[loader_lib.Loader, str]:
   """(Loader over the config's tasks, a one-line description of the data)."""
@@ -78,9 +84,7 @@ def make_loader(config, *, batch_size: int, process_index: int = 0, process_coun
   ds = datasets(config, source, root, split)
   weights = tuple((t, 1.0) for t in sorted({d.task for d in ds}))
   mix = mixing.MixingConfig.official() if config.data.mixing == "official" else mixing.MixingConfig("task", weights)
-  if config.data.text_encoder != "hash":
-    raise NotImplementedError(f"data.text_encoder={config.data.text_encoder!r}: only 'hash' is available yet")
-  text = TextFeatureCache(HashTextEncoder(dim=int(config.model.text_dim)), config.data.text_cache or None)
+  text = TextFeatureCache(text_encoder(config), config.data.text_cache or None)
   loader = loader_lib.Loader(ds, mix, pipeline_config(config, source), batch_size, int(config.seed),
                              train=(split == "train"), text=text, process_index=process_index,
                              process_count=process_count, num_workers=int(config.data.num_workers))

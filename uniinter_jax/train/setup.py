@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 
 import numpy as np
 import optax
@@ -101,13 +102,17 @@ class Setup:
 
 def fingerprint(config) -> dict:
   """What must match for a checkpoint's parameters to mean anything in this run:
-  the full model config, the grid and the diffusion length (JSON-able)."""
+  the full model config, the grid, the diffusion length and the text encoder
+  (its kind and weights file: a checkpoint refuses another encoder's
+  features). JSON-able."""
   model = model_config(config)
   grid = grid_for(model)
   out = {"model": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(model).items()},
          "grid": {"shape": list(grid.shape), "voxel_size": [float(v) for v in grid.voxel_size],
                   "min_bound": [float(v) for v in grid.min_bound]},
-         "diffusion_steps": int(config.diffusion.num_steps)}
+         "diffusion_steps": int(config.diffusion.num_steps),
+         "text_encoder": {"name": str(config.data.text_encoder),
+                          "weights": os.path.basename(str(config.data.get("text_weights", "")))}}
   return json.loads(json.dumps(out))
 
 
