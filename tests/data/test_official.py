@@ -359,7 +359,7 @@ def test_ntu_relabel_subject_partner_caption(tmp_path):
   np.testing.assert_allclose(s.partner_joints, j2[:, skeleton.MIRROR], atol=1e-6)
   np.testing.assert_array_equal(s.subject_body, v1)
   (h,) = s.humans
-  assert h.name == "person2"
+  assert h.name == "person2" and s.body_source == "smplx"
   np.testing.assert_array_equal(h.points, v2)
   s2 = off.NTUReader(tmp_path, "train", subject="person2").read(name)
   np.testing.assert_array_equal(s2.joints, s.partner_joints)

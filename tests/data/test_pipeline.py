@@ -29,6 +29,7 @@ def make_sample(task="hoi", dataset="manip", frames=60, seed=0, name=None):
     kw["partner_joints"] = partner
     kw["humans"] = (Entity(np.repeat(partner, 3, axis=1), None, "partner"),)
     kw["subject_body"] = np.repeat(joints, 3, axis=1)
+    kw["body_source"] = "surrogate"
   if task in ("hsi", "compound"):
     kw["scenes"] = (Entity(rng.uniform(-2, 2, (200, 3)).astype(np.float32) + joints[0, 0], None, "scene"),)
     kw["goal"] = joints[-1, 0] * [1, 0, 1]
@@ -113,6 +114,12 @@ def test_errors_name_the_problem():
     Sample(joints=np.zeros((5, 21, 3)), text="", task="hoi", dataset="x", name="y").validate()
   with pytest.raises(ValueError, match="task"):
     Sample(joints=np.zeros((5, 22, 3)), text="", task="dance", dataset="x", name="y").validate()
+  partner = (Entity(np.zeros((5, 4, 3), np.float32)),)
+  with pytest.raises(ValueError, match="body_source"):
+    Sample(joints=np.zeros((5, 22, 3)), text="", task="hhi", dataset="x", name="y", humans=partner).validate()
+  with pytest.raises(ValueError, match="body_source"):
+    Sample(joints=np.zeros((5, 22, 3)), text="", task="hhi", dataset="x", name="y", humans=partner,
+           body_source="mesh").validate()
 
 
 def test_device_side_inputs_match_direct_construction():
@@ -121,6 +128,7 @@ def test_device_side_inputs_match_direct_construction():
            for i, t in enumerate(("hoi", "hhi", "hsi", "compound"))]
   batch = pipeline.collate(items)
   assert batch["joints"].shape == (4, 16, 22, 3) and batch["text"][1] == "a person does hhi"
+  assert batch["body_source"] == ["", "surrogate", "", "surrogate"]
   out = jax.jit(lambda b: pipeline.model_inputs(grid, b))(
       {k: v for k, v in batch.items() if k in pipeline.ARRAY_KEYS})
   assert out["uiv"].shape == (4, 16, 16, 16, 16, 3)

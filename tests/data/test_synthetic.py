@@ -194,3 +194,10 @@ def test_body_points_follow_bones():
   dk = np.linalg.norm(pts - j[:, k], axis=-1)
   change = np.abs(dk - dk[:1]).max(axis=0)
   assert np.median(change) < 1e-3 and np.mean(change < 0.01) > 0.9
+
+
+def test_body_source_is_the_surrogate():
+  from uniinter_jax.data.synthetic import SyntheticConfig as _C, SyntheticDataset as _D
+  for task in ("hhi", "compound"):
+    assert _D(_C(sequences_per_task=1), "train", task)[0].body_source == "surrogate"
+  assert _D(_C(sequences_per_task=1), "train", "hoi")[0].body_source == ""

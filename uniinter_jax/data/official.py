@@ -821,7 +821,8 @@ class _TwoPersonReader(OfficialReader):
     other = "person2" if self.subject == "person1" else "person1"
     f32 = lambda a: np.asarray(a, np.float32)
     sample = Sample(joints=f32(j1), text=text, task=self.task, dataset=self.dataset_class, name=str(name),
-                    humans=(Entity(f32(v2), None, other),), partner_joints=f32(j2), subject_body=f32(v1))
+                    humans=(Entity(f32(v2), None, other),), partner_joints=f32(j2), subject_body=f32(v1),
+                    body_source="smplx")
     return sample, jp1
 
 

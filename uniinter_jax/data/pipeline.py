@@ -112,7 +112,8 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     dyn_scene_mask; goal f32[3] and has_goal bool; contact bool[T, 2] and
     has_contact bool; task int32; origin f32[3] (world position of the grid
     origin, after the yaw); yaw f32 (radians applied before the crop);
-    start int32 (crop start). Plus "text", "dataset", "name" strings.
+    start int32 (crop start). Plus "text", "dataset", "name" and "body_source"
+    (`Sample.body_source`) strings.
   """
   where = f"sample {sample.dataset}/{sample.name}"
   if train and rng is None:
@@ -178,6 +179,7 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
   out["yaw"] = np.float32(theta)
   out["start"] = np.int32(start)
   out["text"], out["dataset"], out["name"] = sample.text, sample.dataset, sample.name
+  out["body_source"] = sample.body_source
   return out
 
 
@@ -191,7 +193,7 @@ def collate(items: list[dict]) -> dict:
   if not items:
     raise ValueError("items: expected at least one prepared sample")
   out = {k: np.stack([it[k] for it in items]) for k in ARRAY_KEYS}
-  for k in ("text", "dataset", "name"):
+  for k in ("text", "dataset", "name", "body_source"):
     out[k] = [it[k] for it in items]
   return out
 

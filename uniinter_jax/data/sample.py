@@ -16,6 +16,7 @@ from uniinter_jax import skeleton
 
 TASKS = ("hoi", "hhi", "hsi", "compound")
 FPS = 30
+BODY_SOURCES = ("", "smplx", "surrogate")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +54,10 @@ class Sample:
   goal: f32[3] the HSI goal position (world metres) where there is one.
   contact: bool[T, 2] ground-truth (left, right) hand contact per frame where
     it can be derived, else None.
+  body_source: where other humans' body points come from: "smplx" (real
+    SMPL-X vertices, the official two-person data), "surrogate" (capsule
+    points around the joints, `uniinter_jax.body.surrogate_points`), or ""
+    when the sample has no other human.
   """
   joints: np.ndarray
   text: str
@@ -66,6 +71,7 @@ class Sample:
   subject_body: np.ndarray | None = None
   goal: np.ndarray | None = None
   contact: np.ndarray | None = None
+  body_source: str = ""
 
   @property
   def num_frames(self) -> int:
@@ -95,6 +101,10 @@ class Sample:
       v = getattr(self, field)
       if v is not None and np.shape(v) != shape:
         raise ValueError(f"{where}: {field}: expected shape {shape}, got {np.shape(v)}")
+    if self.body_source not in BODY_SOURCES:
+      raise ValueError(f"{where}: body_source: expected one of {BODY_SOURCES}, got {self.body_source!r}")
+    if self.humans and not self.body_source:
+      raise ValueError(f"{where}: body_source: samples with other humans must say where their body points come from")
     if self.subject_body is not None:
       s = np.shape(self.subject_body)
       if len(s) != 3 or s[0] != T or s[2] != 3:

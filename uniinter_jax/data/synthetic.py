@@ -543,7 +543,7 @@ def _gen_hhi(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
   subject_body = body_points(joints, cfg.human_points, rng)
   return Sample(joints=joints.astype(np.float32), text=text, task="hhi", dataset="synthetic", name="",
                 humans=(Entity(partner, name="partner"),), partner_joints=pj.astype(np.float32),
-                subject_body=subject_body, contact=_contact(joints, partner, 0.08))
+                subject_body=subject_body, contact=_contact(joints, partner, 0.08), body_source="surrogate")
 
 
 def _detour_path(start, goal, boxes, margin=0.35):
@@ -665,7 +665,7 @@ def _gen_compound(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
                 humans=(Entity(body_points(pj, cfg.human_points, rng), name="partner"),),
                 objects=(Entity(obj, name=c["name"]),), scenes=(Entity(scene, name="scene"),),
                 partner_joints=pj.astype(np.float32), subject_body=body_points(joints, cfg.human_points, rng),
-                contact=_contact(joints, obj))
+                contact=_contact(joints, obj), body_source="surrogate")
 
 
 _GENERATORS = {"hoi": _gen_hoi, "hhi": _gen_hhi, "hsi": _gen_hsi, "compound": _gen_compound}

@@ -90,7 +90,10 @@ def make_loader(config, *, batch_size: int, process_index: int = 0, process_coun
                              process_count=process_count, num_workers=int(config.data.num_workers))
   if source == "synthetic":
     desc = (f"data: no data root given, training on the synthetic benchmark "
-            f"({', '.join(sorted({d.task for d in ds}))}, {len(ds[0])} sequences per task)")
+            f"({', '.join(sorted({d.task for d in ds}))}, {len(ds[0])} sequences per task; other humans' "
+            f"bodies: capsule surrogate)")
   else:
     desc = f"data: official datasets from {root}: " + ", ".join(f"{d.dataset}({len(d)})" for d in ds)
+    if any(d.task == "hhi" for d in ds):
+      desc += "; other humans' bodies: the datasets' SMPL-X vertices"
   return loader, desc
