@@ -100,6 +100,11 @@ class Setup:
                ema_decay=float(config.optim.ema_decay))
 
 
+def _text_kind(config) -> str:
+  from uniinter_jax.train.data import text_encoder_kind  # data imports this module's neighbours
+  return text_encoder_kind(config)
+
+
 def fingerprint(config) -> dict:
   """What must match for a checkpoint's parameters to mean anything in this run:
   the full model config, the grid, the diffusion length and the text encoder
@@ -111,7 +116,7 @@ def fingerprint(config) -> dict:
          "grid": {"shape": list(grid.shape), "voxel_size": [float(v) for v in grid.voxel_size],
                   "min_bound": [float(v) for v in grid.min_bound]},
          "diffusion_steps": int(config.diffusion.num_steps),
-         "text_encoder": {"name": str(config.data.text_encoder),
+         "text_encoder": {"name": _text_kind(config),
                           "weights": os.path.basename(str(config.data.get("text_weights", "")))}}
   return json.loads(json.dumps(out))
 
