@@ -55,6 +55,8 @@ import numpy as np
 
 from uniinter_jax import skeleton
 from uniinter_jax.data.sample import Entity, Sample
+from uniinter_jax.eval import metrics
+from uniinter_jax.eval.metrics import hand_contact  # noqa: F401  (re-exported: the readers' contact labels)
 
 # ---------------------------------------------------------------------------
 # Protocol constants (official Uni-Inter code unless stated otherwise)
@@ -84,7 +86,7 @@ PERSONS: tuple[str, ...] = ("person1", "person2")
 # skeleton) to the object's points is below 0.10 m. Source: the OMOMO / CHOIS
 # evaluation code's rule for 22-joint skeletons without finger joints (with
 # finger joints they use the middle fingers and 0.05 m). DESIGN section 4.
-CONTACT_THRESHOLD_M = 0.10
+CONTACT_THRESHOLD_M = metrics.CONTACT_THRESHOLD_WRIST  # 0.10 m (OMOMO / CHOIS), one definition in eval.metrics
 CONTACT_JOINTS: tuple[int, int] = skeleton.WRISTS
 
 # MANIP: OMOMO window `motion` is T x (24*3 global joint positions + 24*3
@@ -321,46 +323,6 @@ def read_behave_captions(path: str | os.PathLike) -> tuple[str, ...]:
   if not caps:
     raise _malformed(path, "captions", "at least one line 'caption#tokens#start#end'", "no caption")
   return caps
-
-
-def hand_contact(joints: np.ndarray, points: np.ndarray, mask: np.ndarray | None = None, *,
-                 threshold: float = CONTACT_THRESHOLD_M,
-                 hand_joints: Sequence[int] = CONTACT_JOINTS) -> np.ndarray:
-  """Per-frame hand contact: min distance from each hand joint to the points < threshold.
-
-  Args:
-    joints: f32[T, 22, 3] metres.
-    points: f32[T, N, 3] object points per frame, metres, same frame as joints.
-    mask: optional bool[T, N]; False points are ignored.
-    threshold: metres (default CONTACT_THRESHOLD_M = 0.10, OMOMO / CHOIS).
-    hand_joints: joint indices per hand (default the wrists (20, 21)).
-  Returns:
-    bool[T, len(hand_joints)]: (left, right) contact per frame. All False
-    when there are no (unmasked) points.
-  """
-  joints = np.asarray(joints, np.float64)
-  points = np.asarray(points, np.float64)
-  if joints.ndim != 3 or joints.shape[-1] != 3:
-    raise ValueError(f"joints: expected shape (T, J, 3), got {joints.shape}")
-  T = joints.shape[0]
-  if points.ndim != 3 or points.shape[0] != T or points.shape[-1] != 3:
-    raise ValueError(f"points: expected shape ({T}, N, 3), got {points.shape}")
-  if mask is not None and np.shape(mask) != points.shape[:2]:
-    raise ValueError(f"mask: expected shape {points.shape[:2]}, got {np.shape(mask)}")
-  hands = joints[:, list(hand_joints)]  # [T, H, 3]
-  H, N = hands.shape[1], points.shape[1]
-  out = np.zeros((T, H), bool)
-  if N == 0 or T == 0:
-    return out
-  thr2 = float(threshold) ** 2
-  chunk = max(1, (1 << 22) // (H * N))  # bounds the [chunk, H, N, 3] temporary to ~100 MB
-  for s in range(0, T, chunk):
-    e = min(T, s + chunk)
-    d2 = np.sum((hands[s:e, :, None, :] - points[s:e, None, :, :]) ** 2, axis=-1)  # [t, H, N]
-    if mask is not None:
-      d2 = np.where(np.asarray(mask, bool)[s:e, None, :], d2, np.inf)
-    out[s:e] = d2.min(axis=-1) < thr2
-  return out
 
 
 def official_prediction_frame(dataset_class: str, joints: np.ndarray) -> np.ndarray:

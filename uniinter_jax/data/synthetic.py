@@ -29,6 +29,7 @@ import trimesh
 from uniinter_jax import skeleton as sk
 from uniinter_jax.data import _motion as mo
 from uniinter_jax.data.sample import TASKS, Entity, Sample
+from uniinter_jax.eval import metrics
 
 SPLITS = {"train": 0, "test": 1}
 _TASK_IDS = {t: i for i, t in enumerate(TASKS)}
@@ -278,9 +279,7 @@ def _subject_start(rng):
 
 def _contact(joints: np.ndarray, points: np.ndarray, radius: float = 0.10) -> np.ndarray:
   """bool[T, 2] (left, right) wrist within `radius` of any point f[T, N, 3]."""
-  w = joints[:, list(sk.WRISTS)]  # [T, 2, 3]
-  d = np.linalg.norm(w[:, :, None] - points[:, None], axis=-1).min(-1)
-  return d < radius
+  return metrics.hand_contact(joints, points, threshold=radius)
 
 
 def _world(xz, yaw, local):

@@ -140,15 +140,50 @@ def foot_sliding(joints, floor: float | None = None) -> float:
   return total / len(FS_JOINTS)
 
 
-def hand_object_distance(joints, object_points, hands=sk.WRISTS) -> np.ndarray:
-  """f[T, 2]: min distance (metres) from each hand joint to the object's points f[T, N, 3]."""
+def hand_object_distance(joints, object_points, hands=sk.WRISTS, mask=None) -> np.ndarray:
+  """f[T, H]: min distance (metres) from each hand joint to the object's points.
+
+  Args:
+    joints: f[T, 22, 3] metres.
+    object_points: f[T, N, 3] per frame, N >= 1, same frame as the joints.
+    hands: joint index per hand (default the wrists 20 / 21).
+    mask: optional bool[T, N]; False points are ignored (inf where a frame has none).
+  The [T, H, N] distances are computed in chunks of frames (about 100 MB at most).
+  """
   j = _joints("joints", joints)
   o = np.asarray(object_points, np.float64)
   if o.ndim != 3 or o.shape[0] != j.shape[0] or o.shape[2] != 3 or o.shape[1] < 1:
     raise ValueError(f"object_points: expected shape ({j.shape[0]}, N >= 1, 3), got {o.shape}")
-  hand = j[:, list(hands)]  # T, 2, 3
-  d = np.linalg.norm(hand[:, :, None, :] - o[:, None, :, :], axis=-1)
-  return d.min(axis=-1)
+  if mask is not None and np.shape(mask) != o.shape[:2]:
+    raise ValueError(f"mask: expected shape {o.shape[:2]}, got {np.shape(mask)}")
+  hand = j[:, list(hands)]  # T, H, 3
+  T, H, N = hand.shape[0], hand.shape[1], o.shape[1]
+  out = np.empty((T, H))
+  chunk = max(1, (1 << 22) // (H * N))
+  for s in range(0, T, chunk):
+    e = min(T, s + chunk)
+    d2 = np.sum((hand[s:e, :, None, :] - o[s:e, None, :, :]) ** 2, axis=-1)  # [t, H, N]
+    if mask is not None:
+      d2 = np.where(np.asarray(mask, bool)[s:e, None, :], d2, np.inf)
+    out[s:e] = np.sqrt(d2.min(axis=-1))
+  return out
+
+
+def hand_contact(joints, object_points, mask=None, *, threshold: float = CONTACT_THRESHOLD_WRIST,
+                 hand_joints=sk.WRISTS) -> np.ndarray:
+  """bool[T, H]: per frame and hand, contact = min distance to the (unmasked) points < threshold.
+
+  The peers' per-frame contact rule (OMOMO / CHOIS); all False when there are
+  no points. Used for ground-truth contact labels by the data readers and the
+  synthetic benchmark, and by `contact_scores`.
+  """
+  o = np.asarray(object_points)
+  if o.ndim == 3 and o.shape[1] == 0:
+    j = _joints("joints", joints)
+    if o.shape[0] != j.shape[0] or o.shape[2] != 3:
+      raise ValueError(f"object_points: expected shape ({j.shape[0]}, N, 3), got {o.shape}")
+    return np.zeros((j.shape[0], len(hand_joints)), bool)
+  return hand_object_distance(joints, o, hand_joints, mask) < threshold
 
 
 def contact_scores(pred_joints, gt_joints, object_points, *, threshold: float = CONTACT_THRESHOLD_WRIST,
@@ -162,8 +197,8 @@ def contact_scores(pred_joints, gt_joints, object_points, *, threshold: float = 
   accuracy = (TP + TN) / T, F1 = 2PR / (P + R) (0 if both are 0). Macro-average
   these dicts over sequences.
   """
-  gt = (hand_object_distance(gt_joints, object_points, hands) < threshold).any(axis=1)
-  pr = (hand_object_distance(pred_joints, object_points, hands) < threshold).any(axis=1)
+  gt = hand_contact(gt_joints, object_points, threshold=threshold, hand_joints=hands).any(axis=1)
+  pr = hand_contact(pred_joints, object_points, threshold=threshold, hand_joints=hands).any(axis=1)
   if gt.shape != pr.shape:
     raise ValueError(f"pred_joints: expected {gt.shape[0]} frames like gt_joints, got {pr.shape[0]}")
   tp = int(np.sum(gt & pr))
