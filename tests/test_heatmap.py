@@ -122,7 +122,7 @@ class DecodeTest(chex.TestCase):
     np.testing.assert_allclose(heatmap.decode(5 * h, grid), heatmap.decode(h, grid), atol=1e-6)
     np.testing.assert_allclose(heatmap.expected_voxel(5 * h, normalize=False), [11.25, 7.5, 3.75], atol=1e-5)
 
-  def test_gradients(self, x64=None):
+  def test_gradients(self):
     with jax.enable_x64(True):
       grid = Grid.like_paper(6)
       h = jax.nn.softmax(jax.random.normal(jax.random.PRNGKey(1), (2, 216), jnp.float64), -1).reshape(2, 6, 6, 6)
