@@ -78,6 +78,17 @@ def test_contact_scores_by_hand():
   assert none["precision"] == 0 and none["f1"] == 0
   gt_none = M.contact_scores(pred, gt, obj + 10.0)
   assert gt_none["recall"] == 0 and gt_none["f1"] == 0
+  # A padding point that happens to sit on the wrist (frame 5's position, where both GT
+  # and prediction are otherwise out of contact): masked, it changes nothing; unmasked, it
+  # turns frame 5 into a true positive.
+  pad = np.full((T, 1, 3), 50.0)
+  pad[5, 0] = gt[5, sk.RIGHT_WRIST]
+  padded = np.concatenate([obj, pad], axis=1)
+  mask = np.ones((T, 2), bool)
+  mask[:, 1] = False
+  assert M.contact_scores(pred, gt, padded, mask=mask) == s
+  unmasked = M.contact_scores(pred, gt, padded)
+  assert (unmasked["tp"], unmasked["tn"]) == (s["tp"] + 1, s["tn"] - 1)
 
 
 def test_mpjpe_root_and_goal():

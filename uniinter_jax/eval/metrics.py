@@ -186,7 +186,7 @@ def hand_contact(joints, object_points, mask=None, *, threshold: float = CONTACT
   return hand_object_distance(joints, o, hand_joints, mask) < threshold
 
 
-def contact_scores(pred_joints, gt_joints, object_points, *, threshold: float = CONTACT_THRESHOLD_WRIST,
+def contact_scores(pred_joints, gt_joints, object_points, *, mask=None, threshold: float = CONTACT_THRESHOLD_WRIST,
                    hands=sk.WRISTS) -> dict:
   """Per-sequence contact precision, recall, accuracy and F1 (OMOMO / CHOIS).
 
@@ -195,10 +195,11 @@ def contact_scores(pred_joints, gt_joints, object_points, *, threshold: float = 
   joints, both against the same (GT) object points. Precision = TP / (TP + FP)
   (0 if nothing predicted), recall = TP / (TP + FN) (0 if no GT contact),
   accuracy = (TP + TN) / T, F1 = 2PR / (P + R) (0 if both are 0). Macro-average
-  these dicts over sequences.
+  these dicts over sequences. `mask` (optional bool[T, N]) marks padded object
+  points (False) to ignore, as in a collated batch.
   """
-  gt = hand_contact(gt_joints, object_points, threshold=threshold, hand_joints=hands).any(axis=1)
-  pr = hand_contact(pred_joints, object_points, threshold=threshold, hand_joints=hands).any(axis=1)
+  gt = hand_contact(gt_joints, object_points, mask, threshold=threshold, hand_joints=hands).any(axis=1)
+  pr = hand_contact(pred_joints, object_points, mask, threshold=threshold, hand_joints=hands).any(axis=1)
   if gt.shape != pr.shape:
     raise ValueError(f"pred_joints: expected {gt.shape[0]} frames like gt_joints, got {pr.shape[0]}")
   tp = int(np.sum(gt & pr))
