@@ -121,11 +121,26 @@ def fingerprint(config) -> dict:
   return json.loads(json.dumps(out))
 
 
+def _model_default(field: str):
+  f = ModelConfig.__dataclass_fields__.get(field)
+  if f is None or f.default is dataclasses.MISSING:
+    return "<no default>"
+  d = f.default
+  return list(d) if isinstance(d, tuple) else d
+
+
 def fingerprint_diff(saved: dict, current: dict) -> list[str]:
-  """Human-readable differences between two fingerprints (empty when equal)."""
+  """Human-readable differences between two fingerprints (empty when equal).
+
+  A model field the checkpoint does not know (added to ModelConfig after it was written)
+  matches when the current value is that field's default, which keeps the old behaviour.
+  """
   diffs = []
 
   def walk(a, b, path):
+    if a == "<missing>" and path.startswith("model.") and path.count(".") == 1 \
+        and b == _model_default(path.split(".", 1)[1]):
+      return
     if isinstance(a, dict) and isinstance(b, dict):
       for k in sorted(set(a) | set(b)):
         walk(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{path}.{k}" if path else k)
