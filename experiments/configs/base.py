@@ -96,6 +96,10 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.data.text_weights = ""  # clip: ViT-B-32.pt or an .npz of its state dict
   c.data.text_cache = ""
 
+  if scale in ("tiny", "small"):
+    # T = 16 frames of the synthetic benchmark's 60: a fixed crop (the official start
+    # frame) would show these models only the walk-up, never the grasp or the goal.
+    c.data.random_crop = True
   if scale == "tiny":
     c.train.batch_size = 4
     c.train.num_steps = 200

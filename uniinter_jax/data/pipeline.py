@@ -97,7 +97,21 @@ def _pad(name: str, field: str, entities, limit: int, T: int, static: bool, wher
   return pts, mask
 
 
-def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | None, *, train: bool) -> dict:
+def window_starts(sequence_length: int, num_frames: int) -> list[int]:
+  """Start frames of the evaluation windows that tile a sequence: stride num_frames from 0,
+  plus one window ending on the last frame when the stride leaves a remainder (OMOMO
+  evaluates long test sequences window by window in the same way)."""
+  L, T = int(sequence_length), int(num_frames)
+  if T < 1 or L < T:
+    raise ValueError(f"sequence_length: expected >= num_frames = {T}, got {L}")
+  starts = list(range(0, L - T + 1, T))
+  if starts[-1] + T < L:
+    starts.append(L - T)
+  return starts
+
+
+def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | None, *, train: bool,
+            start: int | None = None) -> dict:
   """One sample -> fixed-shape numpy arrays in the grid frame.
 
   Args:
@@ -105,6 +119,8 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     config: the preparation settings.
     rng: randomness for the training augmentations (required when train).
     train: apply the training augmentations (subject swap, yaw, random crop).
+    start: test mode only: crop from this frame instead of the official start frame
+      (e.g. the evaluation windows of `window_starts`).
   Returns:
     dict of numpy arrays: joints f32[T, 22, 3]; human_points f32[T, Nh, 3] and
     human_mask bool[T, Nh]; object_points / object_mask likewise; scene_points
@@ -135,7 +151,13 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
   theta = float(rng.uniform(0.0, 2.0 * np.pi)) if (train and config.yaw_augment) else 0.0
   R = yaw_matrix(theta)
   rot = (lambda p: np.asarray(p, np.float64) @ R.T) if theta else (lambda p: np.asarray(p, np.float64))
-  if train and config.random_crop:
+  if start is not None:
+    if train:
+      raise ValueError("start: only for test-mode preparation (train=False)")
+    start = int(start)
+    if not 0 <= start <= L - T:
+      raise ValueError(f"{where}: start: expected a frame in [0, {L - T}] for {T} frames of {L}, got {start}")
+  elif train and config.random_crop:
     start = int(rng.integers(0, L - T + 1))
   else:
     start = official_start_frame(sample.dataset, L, T)
