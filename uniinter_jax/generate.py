@@ -1,0 +1,219 @@
+"""Generation from a trained run: checkpoint -> conditions -> DDIM -> joints.
+
+`Generator.from_workdir(workdir)` restores the latest (or a given) Orbax checkpoint of a
+training run, with the EMA weights by default, and rebuilds the run's grid, diffusion
+schedule, pipeline settings and text encoder from the config saved with it. Then
+
+  batch  = gen.prepare(samples)              # test-mode preparation (no augmentation)
+  joints = gen.sample(batch, key, num_samples=4, num_steps=100)   # f32[B, S, T, 22, 3], grid frame
+  world  = gen.to_world(joints, batch)       # back in each sample's own world frame
+
+Grid frame: metres, y up, relative to the subject's first-frame pelvis (the grid
+origin, `batch['origin']`), after the sample's yaw (0 at test). `to_world` undoes both.
+The model is run on fixed-size chunks of (condition, sample) pairs under one jit, so a
+long evaluation compiles once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from uniinter_jax import diffusion, heatmap
+from uniinter_jax.data import pipeline
+from uniinter_jax.data.sample import Sample
+from uniinter_jax.grid import Grid
+from uniinter_jax.models import Denoiser, make_denoise_fn
+from uniinter_jax.text import TextFeatureCache
+from uniinter_jax.train import checkpoint as ckpt_lib
+from uniinter_jax.train import data as data_lib
+from uniinter_jax.train.setup import Setup
+from uniinter_jax.train.state import create_state
+
+
+def load_run_config(workdir: str) -> ml_collections.ConfigDict:
+  """The config a run was trained with (`<workdir>/config.json`, written by training)."""
+  path = os.path.join(workdir, "config.json")
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"workdir: no training config at {path}; expected a directory written by "
+                            f"`python -m experiments.train --workdir=...` (config.json and checkpoints/)")
+  with open(path) as f:
+    return ml_collections.ConfigDict(json.load(f))
+
+
+def _check_guidance(guidance_weight) -> None:
+  if guidance_weight is not None and not np.isfinite(float(guidance_weight)):
+    raise ValueError(f"guidance_weight: expected None or a finite number, got {guidance_weight!r}")
+
+
+@dataclasses.dataclass
+class Generator:
+  """A trained denoiser ready to sample. Build with `from_workdir` (or directly with
+  the config and variables, e.g. in tests).
+
+  config: the run's ConfigDict; variables: {'params': ...} (EMA by default);
+  step: the checkpoint's step (-1 when not from a checkpoint); chunk: how many
+  (condition, sample) pairs one denoiser call processes.
+  """
+  config: ml_collections.ConfigDict
+  variables: dict
+  step: int = -1
+  ema: bool = True
+  chunk: int = 8
+
+  def __post_init__(self):
+    if int(self.chunk) < 1:
+      raise ValueError(f"chunk: expected >= 1, got {self.chunk}")
+    self.setup = Setup.from_config(self.config)
+    self.source, _ = data_lib.resolve_source(self.config)
+    self.pipeline_config = data_lib.pipeline_config(self.config, self.source)
+    self.text = TextFeatureCache(data_lib.text_encoder(self.config), None)
+    self.model = Denoiser(self.setup.model)
+    self._samplers = {}
+
+  # ------------------------------------------------------------------ construction
+  @classmethod
+  def from_workdir(cls, workdir: str, *, step: int | None = None, ema: bool = True, chunk: int = 8) -> "Generator":
+    """Restores `<workdir>/checkpoints` at `step` (default: the latest)."""
+    config = load_run_config(workdir)
+    ckpt = ckpt_lib.Checkpointer(workdir, config)
+    try:
+      steps = list(ckpt.manager.all_steps())
+      if not steps:
+        raise FileNotFoundError(f"workdir: no checkpoint in {ckpt.directory}; train first "
+                                f"(`python -m experiments.train --workdir={workdir}`)")
+      if step is None:
+        step = max(steps)
+      elif int(step) not in steps:
+        raise ValueError(f"step: no checkpoint {step} in {ckpt.directory}; available: {sorted(steps)}")
+      setup = Setup.from_config(config)
+      abstract = jax.eval_shape(lambda: create_state(setup, int(config.seed)))
+      state, _ = ckpt.restore(int(step), abstract)
+    finally:
+      ckpt.close()
+    variables = state.ema_params if ema else state.params
+    return cls(config=config, variables=variables, step=int(step), ema=ema, chunk=chunk)
+
+  @property
+  def grid(self) -> Grid:
+    return self.setup.grid
+
+  @property
+  def num_frames(self) -> int:
+    return int(self.setup.model.num_frames)
+
+  # ------------------------------------------------------------------ conditions
+  def prepare(self, samples: Sequence[Sample], starts: Sequence[int] | None = None) -> dict:
+    """Test-mode preparation (official start frame unless `starts` gives one per sample, no
+    yaw, the official second-subject rule for two-person data) of `samples`, collated,
+    with `text_features` f32[B, D]."""
+    if not samples:
+      raise ValueError("samples: expected at least one Sample")
+    if starts is not None and len(starts) != len(samples):
+      raise ValueError(f"starts: expected one start frame per sample ({len(samples)}), got {len(starts)}")
+    items = [pipeline.prepare(s, self.pipeline_config, None, train=False,
+                              start=None if starts is None else starts[i]) for i, s in enumerate(samples)]
+    batch = pipeline.collate(items)
+    batch["text_features"] = self.text.get(batch["text"])
+    return batch
+
+  # ------------------------------------------------------------------ sampling
+  def _x_shape(self, n: int) -> tuple[int, ...]:
+    m = self.setup.model
+    if m.representation == "heatmap":
+      return (n, m.num_frames, m.num_joints, *m.grid_shape)
+    return (n, m.num_frames, m.num_joints, 3)
+
+  def _sampler(self, num_steps: int, eta: float, guidance_weight):
+    key = (int(num_steps), float(eta), None if guidance_weight is None else float(guidance_weight))
+    if key in self._samplers:
+      return self._samplers[key]
+    setup, model, grid = self.setup, self.model, self.grid
+
+    def one(variables, arrays, text, rng):
+      # One (condition, sample) pair as a batch of 1; vmapped over a chunk of pairs, so
+      # every pair's noise comes from its own key whatever chunk it lands in.
+      uiv = pipeline.sample_uiv(grid, arrays)[None]
+      fn = make_denoise_fn(model, variables, uiv, text[None], target_scale=setup.target_scale)
+      x0 = diffusion.ddim_sample(fn, setup.schedule, self._x_shape(1), rng, num_steps=key[0], eta=key[1],
+                                 guidance_weight=key[2])
+      if setup.model.representation == "heatmap":
+        joints = heatmap.decode(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
+      else:
+        joints = grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0, grid.shape))
+      return joints[0]
+
+    fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+    self._samplers[key] = fn
+    return fn
+
+  def sample(self, batch: dict, key: jax.Array, *, num_samples: int = 1, num_steps: int = 100, eta: float = 0.0,
+             guidance_weight: float | None = None) -> np.ndarray:
+    """Draws `num_samples` motions per condition.
+
+    Args:
+      batch: from `prepare` (B conditions).
+      key: PRNG key; sample s of condition b uses fold_in(fold_in(key, b), s), so results
+        do not depend on the chunking.
+      num_samples: S >= 1.
+      num_steps: DDIM steps in [1, N - 1] (official 100).
+      eta: DDIM eta >= 0.
+      guidance_weight: None or w (classifier-free guidance; the run must have trained
+        with condition dropout for it to mean anything).
+    Returns:
+      joints f32[B, S, T, 22, 3], grid frame (see the module docstring).
+    """
+    if int(num_samples) < 1:
+      raise ValueError(f"num_samples: expected >= 1, got {num_samples}")
+    if float(eta) < 0:
+      raise ValueError(f"eta: expected >= 0, got {eta}")
+    _check_guidance(guidance_weight)
+    if "text_features" not in batch:
+      raise ValueError("batch: missing 'text_features'; build it with Generator.prepare")
+    b = int(batch["joints"].shape[0])
+    s = int(num_samples)
+    fn = self._sampler(num_steps, eta, guidance_weight)
+    cond = ("human_points", "human_mask", "object_points", "object_mask", "scene_points", "scene_mask",
+            "dyn_scene_points", "dyn_scene_mask")
+    pairs = [(i, j) for i in range(b) for j in range(s)]
+    out = np.zeros((b, s, self.num_frames, 22, 3), np.float32)
+    c = int(self.chunk)
+    for lo in range(0, len(pairs), c):
+      part = pairs[lo:lo + c]
+      idx = np.array([p[0] for p in part] + [part[-1][0]] * (c - len(part)))
+      arrays = {k: np.asarray(batch[k])[idx] for k in cond}
+      text = np.asarray(batch["text_features"], np.float32)[idx]
+      keys = [jax.random.fold_in(jax.random.fold_in(key, i), j) for i, j in part]
+      keys += [keys[-1]] * (c - len(part))
+      joints = np.asarray(fn(self.variables, arrays, text, jnp.stack(keys)))
+      for n, (i, j) in enumerate(part):
+        out[i, j] = joints[n]
+    return out
+
+  # ------------------------------------------------------------------ frames
+  @staticmethod
+  def to_world(joints: np.ndarray, batch: dict) -> np.ndarray:
+    """Grid-frame joints f32[B, ..., 3] -> each sample's world frame (adds the origin,
+    undoes the yaw applied by the pipeline: p_world = (p_grid + origin) @ R(yaw))."""
+    joints = np.asarray(joints, np.float64)
+    origin = np.asarray(batch["origin"], np.float64)
+    yaw = np.asarray(batch["yaw"], np.float64)
+    b = origin.shape[0]
+    if joints.shape[0] != b or joints.shape[-1] != 3:
+      raise ValueError(f"joints: expected shape ({b}, ..., 3) for a batch of {b}, got {joints.shape}")
+    out = np.empty_like(joints)
+    for i in range(b):
+      R = pipeline.yaw_matrix(float(yaw[i]))
+      out[i] = (joints[i] + origin[i]) @ R
+    return out.astype(np.float32)
+
+  def generate(self, samples: Sequence[Sample], key: jax.Array, **kwargs) -> np.ndarray:
+    """World-frame joints f32[B, S, T, 22, 3] for `samples` (kwargs as `sample`)."""
+    batch = self.prepare(samples)
+    return self.to_world(self.sample(batch, key, **kwargs), batch)
