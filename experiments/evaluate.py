@@ -1,0 +1,76 @@
+"""Evaluate a trained run with the peers' protocols: `python -m experiments.evaluate --workdir=runs/tiny`.
+
+For every task the run was trained on (config.data.tasks): HOI with OMOMO's best-of-S-by-MPJPE
+and CHOIS's single-sample protocol, HHI with ReGenNet's FID / Diversity / MultiModality
+(features from the motion evaluator, `uniinter_jax.eval.evaluator`, trained on the
+synthetic train split on first use and cached), HSI with the TRUMANS metrics and Goal
+Dist. Rows: the ground truth, the mean-motion predictor (the train split's mean window),
+the run itself and any `--baseline_workdir` (e.g. the `regression` run trained with the
+same budget: the paper's "w/o space dist" ablation). Writes `<out>/<name>.md` and
+`<out>/<name>.json` (checkpoint, protocol, split, seeds, counts, every figure) and prints
+the tables.
+
+The defaults are sized to print the table on a 2-core CPU in minutes after the README's
+tiny training (4 sequences per task, 20 DDIM steps); the paper's settings are
+`--num_steps=100 --num_samples=20` over the whole split (`--num_sequences=0`).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from absl import app, flags
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "the training run to evaluate", required=True)
+_BASELINES = flags.DEFINE_list("baseline_workdir", [], "further runs evaluated identically (e.g. the regression "
+                               "ablation), comma-separated")
+_STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the latest)")
+_NO_EMA = flags.DEFINE_bool("no_ema", False, "use the raw parameters instead of the EMA")
+_TASKS = flags.DEFINE_list("tasks", [], "tasks to evaluate (default: the run's config.data.tasks)")
+_SPLIT = flags.DEFINE_string("split", "test", "dataset split")
+_SEQS = flags.DEFINE_integer("num_sequences", 4, "test sequences per task (0: the whole split)")
+_WINDOWS = flags.DEFINE_enum("windows", "sliding", ["sliding", "official"],
+                             "evaluation windows: every T-frame window tiling a sequence, or the official start only")
+_SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMOMO best-of; CHOIS repeats)")
+_REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol")
+_DDIM = flags.DEFINE_integer("num_steps", 20, "DDIM steps (official 100)")
+_ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta")
+_GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)")
+_SEED = flags.DEFINE_integer("seed", 0, "sampling seed")
+_CHUNK = flags.DEFINE_integer("chunk", 8, "(window, sample) pairs per denoiser call")
+_OUT = flags.DEFINE_string("out", None, "output directory (default <workdir>/eval)")
+_NAME = flags.DEFINE_string("name", None, "output file stem (default eval_step<step>)")
+_EVALUATOR_DIR = flags.DEFINE_string("evaluator_dir", None, "motion-evaluator cache (default: "
+                                     "<parent of workdir>/evaluators)")
+
+
+def main(argv):
+  del argv
+  from absl import logging
+  logging.set_verbosity(logging.WARNING)
+  from uniinter_jax.eval import report
+  t0 = time.perf_counter()
+  settings = report.Settings(split=_SPLIT.value, num_sequences=_SEQS.value, windows=_WINDOWS.value, num_samples=_SAMPLES.value,
+                             repetitions=_REPS.value, num_steps=_DDIM.value, eta=_ETA.value,
+                             guidance=_GUIDANCE.value, seed=_SEED.value, chunk=_CHUNK.value)
+  workdir = os.path.abspath(_WORKDIR.value)
+  evaluator_dir = _EVALUATOR_DIR.value or os.path.join(os.path.dirname(workdir), "evaluators")
+  result = report.evaluate_runs(workdir, list(_BASELINES.value), settings, tasks=list(_TASKS.value) or None,
+                                step=_STEP.value, ema=not _NO_EMA.value, evaluator_dir=evaluator_dir,
+                                progress=print)
+  out = _OUT.value or os.path.join(workdir, "eval")
+  os.makedirs(out, exist_ok=True)
+  name = _NAME.value or f"eval_step{result['runs'][0]['step']}"
+  result["wall_s"] = time.perf_counter() - t0
+  md = report.markdown(result)
+  with open(os.path.join(out, f"{name}.md"), "w") as f:
+    f.write(md)
+  with open(os.path.join(out, f"{name}.json"), "w") as f:
+    json.dump(result, f, indent=2)
+  print(md)
+  print(f"wrote {os.path.join(out, name)}.md and .json ({result['wall_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+  app.run(main)

@@ -1,0 +1,152 @@
+"""Generation from a checkpoint (uniinter_jax.generate) and the evaluation runner
+(uniinter_jax.eval.report, experiments/evaluate.py) on a very small saved run."""
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from experiments.configs import base
+from uniinter_jax.data import pipeline
+from uniinter_jax.eval import report
+from uniinter_jax.generate import Generator
+
+T = 8
+
+
+def _config(representation="heatmap"):
+  c = base.get_config("unified", "tiny")
+  c.model.grid_shape = (8, 8, 8)
+  c.model.num_frames = T
+  c.model.time_dim = 32
+  c.model.widths = (8,)
+  c.model.blocks_per_level = (1,)
+  c.model.attention_levels = ()
+  c.model.cond_widths = (8, 16)
+  c.model.regression_hidden = 16
+  c.model.representation = representation
+  c.diffusion.num_steps = 50
+  c.data.synthetic_sequences = 2
+  c.data.text_encoder = "hash"
+  return c
+
+
+def _save_run(wd, c, *, ema_offset=0.0, step=5):
+  from uniinter_jax.train import checkpoint as ckpt_lib
+  from uniinter_jax.train.setup import Setup
+  from uniinter_jax.train.state import create_state
+  os.makedirs(wd, exist_ok=True)
+  with open(os.path.join(wd, "config.json"), "w") as f:
+    f.write(c.to_json_best_effort(indent=2))
+  state = create_state(Setup.from_config(c), 0)
+  state = state.replace(ema_params=jax.tree_util.tree_map(lambda p: p + ema_offset, state.ema_params))
+  ckpt = ckpt_lib.Checkpointer(wd, c)
+  ckpt.save(step, state, {})
+  ckpt.close()
+  return state
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+  root = tmp_path_factory.mktemp("runs")
+  heat, reg = str(root / "heat"), str(root / "reg")
+  state = _save_run(heat, _config(), ema_offset=0.01)
+  _save_run(reg, _config("regression"), step=7)
+  return heat, reg, state
+
+
+def test_generator_restores_ema_or_raw_weights(runs):
+  heat, _, state = runs
+  g = Generator.from_workdir(heat)
+  assert g.step == 5 and g.ema and g.num_frames == T
+  leaf = lambda tree: np.asarray(jax.tree_util.tree_leaves(tree)[0])  # noqa: E731
+  np.testing.assert_array_equal(leaf(g.variables), leaf(state.ema_params))
+  raw = Generator.from_workdir(heat, ema=False)
+  np.testing.assert_array_equal(leaf(raw.variables), leaf(state.params))
+  with pytest.raises(ValueError, match=r"step: no checkpoint 9 .* available: \[5\]"):
+    Generator.from_workdir(heat, step=9)
+  with pytest.raises(FileNotFoundError, match="config.json"):
+    Generator.from_workdir(os.path.join(heat, "nowhere"))
+
+
+def test_sample_shapes_chunk_invariance_and_frames(runs):
+  heat, _, _ = runs
+  g = Generator.from_workdir(heat, chunk=3)
+  samples = report.task_samples(g.config, "hoi", "test", 2)
+  batch = g.prepare(samples, starts=[0, 10])
+  assert list(batch["start"]) == [0, 10]
+  key = jax.random.PRNGKey(3)
+  a = g.sample(batch, key, num_samples=2, num_steps=2)
+  assert a.shape == (2, 2, T, 22, 3) and np.all(np.isfinite(a))
+  assert not np.allclose(a[:, 0], a[:, 1])  # two samples of one condition differ
+  b = Generator(g.config, g.variables, chunk=4).sample(batch, key, num_samples=2, num_steps=2)
+  np.testing.assert_allclose(a, b, atol=1e-4)  # pair (b, s) draws from its own key
+  # to_world inverts the pipeline's framing, yaw included.
+  item = pipeline.prepare(samples[0], g.pipeline_config, np.random.default_rng(0), train=True)
+  assert item["yaw"] != 0
+  one = pipeline.collate([item])
+  world = Generator.to_world(one["joints"][:, None], one)[0, 0]
+  np.testing.assert_allclose(world, samples[0].joints[item["start"]:item["start"] + T], atol=1e-5)
+  with pytest.raises(ValueError, match="num_samples"):
+    g.sample(batch, key, num_samples=0)
+  with pytest.raises(ValueError, match="starts"):
+    g.prepare(samples, starts=[0])
+  with pytest.raises(ValueError, match="start: expected a frame"):
+    g.prepare(samples[:1], starts=[samples[0].num_frames])
+
+
+def test_window_starts_tile_the_sequence():
+  assert pipeline.window_starts(60, 16) == [0, 16, 32, 44]
+  assert pipeline.window_starts(60, 40) == [0, 20]
+  assert pipeline.window_starts(40, 40) == [0]
+  with pytest.raises(ValueError, match="sequence_length"):
+    pipeline.window_starts(10, 16)
+
+
+def test_evaluate_runs_every_task_with_baselines(runs, tmp_path):
+  from uniinter_jax.eval.evaluator import EvaluatorConfig
+  heat, reg, _ = runs
+  settings = report.Settings(num_sequences=1, num_samples=2, repetitions=2, num_steps=2, chunk=4)
+  ev_cfg = EvaluatorConfig(num_frames=T, widths=(8,), embed_dim=8, steps=5, batch_size=8,
+                           train_sequences_per_task=2, test_sequences_per_task=1, test_crops=1)
+  res = report.evaluate_runs(heat, [reg], settings, evaluator_dir=str(tmp_path / "ev"), evaluator_config=ev_cfg)
+  assert [r["representation"] for r in res["runs"]] == ["heatmap", "regression"]
+  assert set(res["tasks"]) == {"hoi", "hhi", "hsi"}
+  labels = [report.GT, report.MEAN, res["runs"][0]["label"], res["runs"][1]["label"]]
+  for task, protos in (("hoi", ("omomo", "chois")), ("hhi", ("regennet",)), ("hsi", ("trumans",))):
+    entry = res["tasks"][task]
+    assert entry["windows"] == len(pipeline.window_starts(60, T))  # one 60-frame sequence, sliding windows
+    for p in protos:
+      assert list(entry["protocols"][p]["rows"]) == labels
+  hoi = res["tasks"]["hoi"]["protocols"]["omomo"]["rows"]
+  assert hoi[report.GT]["mpjpe_cm"] == 0 and hoi[report.GT]["contact_f1"] == 1
+  assert hoi[labels[2]]["mpjpe_cm"] > 0 and hoi[labels[2]]["samples_per_window"] == 2
+  hhi = res["tasks"]["hhi"]["protocols"]["regennet"]["rows"]
+  assert hhi[report.MEAN]["diversity"] == pytest.approx(0, abs=1e-6)  # one motion for every window
+  assert np.isfinite(hhi[labels[2]]["fid"]) and hhi[labels[2]]["repetitions"] == 2
+  assert os.path.isdir(res["evaluator"]["path"])
+  md = report.markdown(res)
+  for title in ("OMOMO", "CHOIS", "ReGenNet", "TRUMANS"):
+    assert title in md
+  assert md.count(f"| {report.GT} |") == 4 and md.count(f"| {report.MEAN} |") == 4
+  json.dumps(res)  # JSON-able
+
+
+def test_evaluate_cli_writes_markdown_and_json(runs, tmp_path):
+  import subprocess
+  import sys
+  heat, _, _ = runs
+  repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  out = tmp_path / "eval"
+  r = subprocess.run([sys.executable, "-m", "experiments.evaluate", f"--workdir={heat}", "--tasks=hoi",
+                      "--num_sequences=1", "--num_samples=2", "--num_steps=2", f"--out={out}", "--name=t"],
+                     capture_output=True, text=True, cwd=repo, timeout=600,
+                     env={**os.environ, "JAX_PLATFORMS": "cpu"})
+  assert r.returncode == 0, r.stderr[-2000:]
+  assert "OMOMO protocol" in r.stdout
+  res = json.loads((out / "t.json").read_text())
+  assert res["runs"][0]["step"] == 5 and res["settings"]["num_steps"] == 2
+  assert (out / "t.md").read_text().startswith("# Evaluation")

@@ -1,0 +1,289 @@
+"""Runs the protocols (`uniinter_jax.eval.protocols`) over trained runs and writes tables.
+
+`evaluate_runs(workdir, baselines, settings)` evaluates a run (and baseline runs, the same
+way) on the test windows of each of its tasks, next to two reference rows:
+
+  ground truth  the test windows scored against themselves (MPJPE 0, contact F1 1; foot
+                sliding and Goal Dist of the data itself). For ReGenNet's FID the ground
+                truth row compares the *train* split's windows with the test split's:
+                the real-vs-real level a generator can hope for.
+  mean motion   one prediction for every window: the mean of the train split's windows
+                of that task (grid frame), the classic motion-prediction baseline.
+
+Everything is scored in the grid frame (metres, relative to the first-frame pelvis, no
+yaw at test), which every metric here is invariant to.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+
+from uniinter_jax.data import pipeline
+from uniinter_jax.eval import protocols as P
+from uniinter_jax.generate import Generator
+from uniinter_jax.models import count_params
+from uniinter_jax.train import data as data_lib
+
+GT, MEAN = "ground truth", "mean motion"
+WINDOW_MODES = ("sliding", "official")
+EVAL_TASKS = tuple(P.TASK_PROTOCOLS)
+
+# (key, column header, digits) per protocol, in table order.
+COLUMNS = {
+    "omomo": [("mpjpe_cm", "MPJPE (cm)", 2), ("troot_cm", "T-root (cm)", 2), ("foot_sliding", "FS", 3),
+              ("contact_precision", "C prec", 3), ("contact_recall", "C rec", 3),
+              ("contact_accuracy", "C acc", 3), ("contact_f1", "C F1", 3)],
+    "trumans": [("goal_dist_cm", "Goal Dist (cm)", 2), ("foot_sliding", "FS", 3), ("mpjpe_cm", "MPJPE (cm)", 2),
+                ("troot_cm", "T-root (cm)", 2)],
+    "regennet": [("fid", "FID", 3), ("diversity", "Diversity", 3), ("multimodality", "MultiModality", 3)],
+}
+COLUMNS["chois"] = COLUMNS["omomo"]
+
+PROTOCOL_TITLES = {
+    "omomo": "HOI, OMOMO protocol (best of {S} samples by MPJPE)",
+    "chois": "HOI, CHOIS protocol (one sample; mean +- 95% CI over {S} single-sample repetitions)",
+    "trumans": "HSI, TRUMANS metrics (one sample; mean +- 95% CI over {S} repetitions)",
+    "regennet": "HHI, ReGenNet protocol (FID / Diversity / MultiModality; mean +- 95% CI over {S} seeds)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+  """What an evaluation draws.
+
+  num_sequences: test sequences per task (0: the whole split). windows: "sliding" (every
+  window of T frames tiling each sequence, `pipeline.window_starts`, as OMOMO evaluates
+  long sequences) or "official" (the official start frame only). num_samples: HOI samples
+  per window; repetitions: HHI / HSI samples per window (the protocol's seeds).
+  """
+  split: str = "test"
+  num_sequences: int = 4
+  windows: str = "sliding"
+  num_samples: int = 20
+  repetitions: int = 3
+  num_steps: int = 20
+  eta: float = 0.0
+  guidance: float | None = None
+  seed: int = 0
+  chunk: int = 8
+
+  def __post_init__(self):
+    for f in ("num_samples", "repetitions", "num_steps", "chunk"):
+      if int(getattr(self, f)) < 1:
+        raise ValueError(f"{f}: expected >= 1, got {getattr(self, f)}")
+    if int(self.num_sequences) < 0:
+      raise ValueError(f"num_sequences: expected >= 0 (0 = all), got {self.num_sequences}")
+    if self.windows not in WINDOW_MODES:
+      raise ValueError(f"windows: expected one of {WINDOW_MODES}, got {self.windows!r}")
+
+  def samples_for(self, task: str) -> int:
+    return int(self.num_samples) if task == "hoi" else int(self.repetitions)
+
+
+def task_samples(config, task: str, split: str, limit: int = 0) -> list:
+  """The first `limit` (0: all) samples of `task` in `split` of the run's data source."""
+  source, root = data_lib.resolve_source(config)
+  sets = [d for d in data_lib.datasets(config, source, root, split) if d.task == task]
+  if not sets:
+    raise ValueError(f"tasks: the run's data has no {task!r} datasets (config.data.tasks = "
+                     f"{list(config.data.tasks)})")
+  out = []
+  for d in sets:
+    for i in range(len(d)):
+      if limit and len(out) >= limit:
+        return out
+      out.append(d[i])
+  return out
+
+
+def windows(gen: Generator, samples: list, mode: str) -> dict:
+  """The prepared evaluation windows of `samples` (see `Settings.windows`), collated, with
+  `is_last` bool[W] (the window ends on its sequence's last frame) and `sequence` int[W]."""
+  T = gen.num_frames
+  reps, starts, last, seq = [], [], [], []
+  for i, s in enumerate(samples):
+    L = s.num_frames
+    st = pipeline.window_starts(L, T) if mode == "sliding" else [pipeline.official_start_frame(s.dataset, L, T)]
+    for a in st:
+      reps.append(s)
+      starts.append(a)
+      last.append(a + T == L)
+      seq.append(i)
+  batch = gen.prepare(reps, starts)
+  batch["is_last"] = np.asarray(last)
+  batch["sequence"] = np.asarray(seq)
+  return batch
+
+
+def _labels(evaluator, texts) -> np.ndarray:
+  from uniinter_jax.eval.evaluator import action_label
+  names = list(evaluator.class_names)
+  idx = []
+  for t in texts:
+    lab = action_label(t)
+    if lab not in names:
+      raise ValueError(f"caption {t!r}: its action class {lab!r} is not one of the evaluator's {names}")
+    idx.append(names.index(lab))
+  # MultiModality needs classes 0..L-1 all present: renumber the classes that occur.
+  return np.unique(np.asarray(idx), return_inverse=True)[1].astype(np.int64)
+
+
+def _score(protocol: str, preds, batch, *, labels=None, evaluator=None, seed=0, reference=None,
+           reference_labels=None) -> dict:
+  gts = np.asarray(batch["joints"])
+  if protocol in ("omomo", "chois"):
+    fn = P.omomo if protocol == "omomo" else P.chois
+    return fn(preds, gts, np.asarray(batch["object_points"]), np.asarray(batch["object_mask"]))
+  if protocol == "trumans":
+    if not np.all(batch["has_goal"]):
+      raise ValueError("trumans: every HSI window needs a goal (Sample.goal)")
+    return P.trumans(preds, gts, np.asarray(batch["goal"]), batch.get("is_last"))
+  if protocol == "regennet":
+    if reference is not None:  # the ground-truth row: train windows against the test set
+      return P.regennet(reference[:, None], gts, reference_labels, evaluator.embed, seed=seed)
+    return P.regennet(preds, gts, labels, evaluator.embed, seed=seed)
+  raise ValueError(f"protocol: expected one of {P.PROTOCOLS}, got {protocol!r}")
+
+
+def _run_label(gen: Generator, workdir: str) -> str:
+  return f"{os.path.basename(os.path.normpath(workdir))} ({gen.setup.model.representation}, step {gen.step})"
+
+
+def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tasks: list[str] | None = None,
+                  step: int | None = None, ema: bool = True, evaluator_dir: str | None = None,
+                  evaluator_config=None, progress: Callable[[str], None] | None = None) -> dict:
+  """Evaluates `workdir` (at `step`) and each baseline workdir (latest step) on `tasks`.
+
+  The HHI protocol's motion evaluator is loaded from (or trained into) `evaluator_dir`
+  (default: `<parent of workdir>/evaluators`) with `evaluator_config` (default
+  `EvaluatorConfig(num_frames=T)`).
+
+  Returns a JSON-able dict: runs, settings, evaluator, and per task the windows and per
+  protocol {"rows": {row label: figures}, "wall_s": {row label: seconds}}.
+  """
+  say = progress or (lambda s: None)
+  gens = [Generator.from_workdir(workdir, step=step, ema=ema, chunk=settings.chunk)]
+  gens += [Generator.from_workdir(b, ema=ema, chunk=settings.chunk) for b in baselines]
+  dirs = [workdir] + list(baselines)
+  main = gens[0]
+  for g, d in zip(gens[1:], dirs[1:]):
+    if g.num_frames != main.num_frames or tuple(g.grid.shape) != tuple(main.grid.shape):
+      raise ValueError(f"baseline_workdir {d}: T = {g.num_frames}, grid {g.grid.shape} differ from the run's "
+                       f"T = {main.num_frames}, grid {main.grid.shape}; the rows would not be comparable")
+  tasks = list(tasks or [t for t in main.config.data.tasks if t in EVAL_TASKS])
+  for t in tasks:
+    if t not in EVAL_TASKS:
+      raise ValueError(f"tasks: expected a subset of {EVAL_TASKS}, got {t!r}")
+  runs = [{"label": _run_label(g, d), "workdir": os.path.abspath(d), "step": g.step, "ema": g.ema,
+           "representation": g.setup.model.representation, "parameters": count_params(g.variables),
+           "text_encoder": data_lib.text_encoder_kind(g.config)} for g, d in zip(gens, dirs)]
+  result = {"runs": runs, "settings": dataclasses.asdict(settings), "evaluator": None, "tasks": {}}
+
+  evaluator = None
+  if "hhi" in tasks:
+    source, _ = data_lib.resolve_source(main.config)
+    if source != "synthetic":
+      raise ValueError("tasks: the HHI protocol's motion evaluator is trained on the synthetic benchmark's "
+                       "action classes; on official data, evaluate hoi / hsi only (--tasks=hoi,hsi)")
+    from uniinter_jax.eval.evaluator import evaluator_path, get_or_train_evaluator
+    cache = evaluator_dir or os.path.join(os.path.dirname(os.path.abspath(workdir)), "evaluators")
+    evaluator = get_or_train_evaluator(cache, main.num_frames, evaluator_config, log=say)
+    result["evaluator"] = {"path": evaluator_path(cache, main.num_frames), "config": evaluator.config.to_dict(),
+                           "report": _jsonable(evaluator.report)}
+
+  for task in tasks:
+    samples = task_samples(main.config, task, settings.split, settings.num_sequences)
+    batch = windows(main, samples, settings.windows)
+    n, S = len(batch["name"]), settings.samples_for(task)
+    protos = P.TASK_PROTOCOLS[task]
+    entry = {"sequences": len(samples), "windows": n, "samples_per_window": S,
+             "names": [f"{a}@{b}" for a, b in zip(batch["name"], batch["start"].tolist())],
+             "protocols": {p: {"rows": {}, "wall_s": {}} for p in protos}}
+    say(f"{task}: {len(samples)} {settings.split} sequences, {n} windows, {S} samples each, {', '.join(protos)}")
+    labels = _labels(evaluator, batch["text"]) if task == "hhi" else None
+    train_batch = windows(main, task_samples(main.config, task, "train", 0), settings.windows)
+    train_joints = np.asarray(train_batch["joints"])
+    mean = train_joints.mean(axis=0)
+    rows = [(GT, np.asarray(batch["joints"])[:, None], 0.0),
+            (MEAN, np.broadcast_to(mean, (n, 1) + mean.shape).copy(), 0.0)]
+    for g, run in zip(gens, runs):
+      t0 = time.perf_counter()
+      preds = g.sample(batch, jax.random.PRNGKey(settings.seed), num_samples=S, num_steps=settings.num_steps,
+                       eta=settings.eta, guidance_weight=settings.guidance)
+      dt = time.perf_counter() - t0
+      say(f"  {run['label']}: {n * S} samples in {dt:.1f} s")
+      rows.append((run["label"], preds, dt))
+    for label, preds, dt in rows:
+      for p in protos:
+        kw = {}
+        if p == "regennet":
+          kw = {"labels": labels, "evaluator": evaluator, "seed": settings.seed}
+          if label == GT:
+            kw["reference"] = train_joints
+            kw["reference_labels"] = _labels(evaluator, train_batch["text"])
+        entry["protocols"][p]["rows"][label] = _score(p, preds, batch, **kw)
+        entry["protocols"][p]["wall_s"][label] = dt
+    result["tasks"][task] = entry
+  return result
+
+
+def _jsonable(x):
+  if isinstance(x, dict):
+    return {str(k): _jsonable(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_jsonable(v) for v in x]
+  if isinstance(x, (np.floating, np.integer)):
+    return x.item()
+  return x
+
+
+def _fmt(fig: dict, key: str, digits: int) -> str:
+  if key not in fig:
+    return "-"
+  s = f"{fig[key]:.{digits}f}"
+  if f"{key}_ci" in fig and fig[f"{key}_ci"] > 0:
+    s += f" +- {fig[f'{key}_ci']:.{digits}f}"
+  return s
+
+
+def markdown(result: dict) -> str:
+  """The evaluation as markdown: what was evaluated, then one table per protocol."""
+  s = result["settings"]
+  lines = ["# Evaluation", ""]
+  for r in result["runs"]:
+    lines.append(f"- run `{r['label']}`: {r['workdir']}, {'EMA' if r['ema'] else 'raw'} weights, "
+                 f"{r['parameters']:,} parameters, text encoder {r['text_encoder']}")
+  g = "none" if s["guidance"] is None else s["guidance"]
+  lines.append(f"- split `{s['split']}`, DDIM {s['num_steps']} steps, eta {s['eta']}, guidance {g}, seed {s['seed']}")
+  ev = result.get("evaluator")
+  if ev:
+    rep = ev.get("report", {})
+    acc = rep.get("test_accuracy")
+    lines.append(f"- motion evaluator (FID / Diversity / MultiModality): {ev['path']}"
+                 + (f", test accuracy {acc:.3f}" if acc is not None else ""))
+  if "wall_s" in result:
+    lines.append(f"- wall time {result['wall_s']:.0f} s")
+  for task, entry in result["tasks"].items():
+    for p, block in entry["protocols"].items():
+      title = PROTOCOL_TITLES[p].format(S=entry["samples_per_window"])
+      lines += ["", f"## {title}", "",
+                f"{entry['sequences']} {s['split']} sequences, {entry['windows']} windows ({s['windows']}), "
+                f"{entry['samples_per_window']} samples per window.", ""]
+      cols = COLUMNS[p]
+      lines.append("| row | " + " | ".join(c[1] for c in cols) + " | sampling (s) |")
+      lines.append("|---|" + "---|" * (len(cols) + 1))
+      for label, fig in block["rows"].items():
+        wall = block["wall_s"].get(label, 0.0)
+        cells = [_fmt(fig, k, d) for k, _, d in cols] + [f"{wall:.0f}" if wall else "-"]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+      if p == "regennet":
+        gt = block["rows"].get(GT, {})
+        if "gt_diversity" in gt:
+          lines += ["", f"Ground-truth row: train-split windows against the test windows (real vs real). "
+                        f"Diversity of the test windows themselves: {gt['gt_diversity']:.3f}."]
+  return "\n".join(lines) + "\n"
