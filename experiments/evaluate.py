@@ -11,7 +11,7 @@ same budget: the paper's "w/o space dist" ablation). Writes `<out>/<name>.md` an
 the tables.
 
 The defaults are sized to print the table on a 2-core CPU in minutes after the README's
-tiny training (4 sequences per task, 20 DDIM steps); the paper's settings are
+tiny training (2 sequences per task, all their windows, 10 DDIM steps); the paper's settings are
 `--num_steps=100 --num_samples=20` over the whole split (`--num_sequences=0`).
 """
 from __future__ import annotations
@@ -29,16 +29,16 @@ _STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the latest
 _NO_EMA = flags.DEFINE_bool("no_ema", False, "use the raw parameters instead of the EMA")
 _TASKS = flags.DEFINE_list("tasks", [], "tasks to evaluate (default: the run's config.data.tasks)")
 _SPLIT = flags.DEFINE_string("split", "test", "dataset split")
-_SEQS = flags.DEFINE_integer("num_sequences", 4, "test sequences per task (0: the whole split)")
+_SEQS = flags.DEFINE_integer("num_sequences", 2, "test sequences per task (0: the whole split)")
 _WINDOWS = flags.DEFINE_enum("windows", "sliding", ["sliding", "official"],
                              "evaluation windows: every T-frame window tiling a sequence, or the official start only")
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMOMO best-of; CHOIS repeats)")
 _REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol")
-_DDIM = flags.DEFINE_integer("num_steps", 20, "DDIM steps (official 100)")
+_DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps (official 100)")
 _ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta")
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)")
 _SEED = flags.DEFINE_integer("seed", 0, "sampling seed")
-_CHUNK = flags.DEFINE_integer("chunk", 8, "(window, sample) pairs per denoiser call")
+_CHUNK = flags.DEFINE_integer("chunk", 32, "(window, sample) pairs per denoiser call")
 _OUT = flags.DEFINE_string("out", None, "output directory (default <workdir>/eval)")
 _NAME = flags.DEFINE_string("name", None, "output file stem (default eval_step<step>)")
 _EVALUATOR_DIR = flags.DEFINE_string("evaluator_dir", None, "motion-evaluator cache (default: "

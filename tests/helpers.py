@@ -32,3 +32,45 @@ def walking_sequence(num_frames: int = 8, seed: int = 0) -> np.ndarray:
   path = np.concatenate([0.03 * t, 0.0 * t, 0.02 * t], -1)
   seq = rest[None] + path + 0.01 * rng.normal(size=(num_frames, 22, 3))
   return (seq - seq[0, 0]).astype(np.float32)
+
+
+def tiny_run_config(task: str = "hoi", num_frames: int = 8, **model):
+  """A `task`:tiny training config shrunk to an 8^3 grid and one U-Net level, with the
+  hash text encoder and 2 synthetic sequences per task (seconds to build and sample)."""
+  from experiments.configs import base
+  c = base.get_config(task, "tiny")
+  c.model.grid_shape = (8, 8, 8)
+  c.model.num_frames = num_frames
+  c.model.time_dim = 32
+  c.model.widths = (8,)
+  c.model.blocks_per_level = (1,)
+  c.model.attention_levels = ()
+  c.model.cond_widths = (8, 16)
+  c.model.regression_hidden = 16
+  for k, v in model.items():
+    c.model[k] = v
+  c.diffusion.num_steps = 50
+  c.data.synthetic_sequences = 2
+  c.data.text_encoder = "hash"
+  return c
+
+
+def save_untrained_run(workdir: str, config, *, step: int, ema_offset: float = 0.0):
+  """A run directory as training leaves it (config.json + an Orbax checkpoint at `step`)
+  holding the initial state, its EMA weights shifted by `ema_offset`. Returns the state."""
+  import os
+
+  import jax
+
+  from uniinter_jax.train import checkpoint as ckpt_lib
+  from uniinter_jax.train.setup import Setup
+  from uniinter_jax.train.state import create_state
+  os.makedirs(workdir, exist_ok=True)
+  with open(os.path.join(workdir, "config.json"), "w") as f:
+    f.write(config.to_json_best_effort(indent=2))
+  state = create_state(Setup.from_config(config), 0)
+  state = state.replace(ema_params=jax.tree_util.tree_map(lambda p: p + ema_offset, state.ema_params))
+  ckpt = ckpt_lib.Checkpointer(workdir, config)
+  ckpt.save(step, state, {})
+  ckpt.close()
+  return state

@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from experiments import sample as sample_cli  # noqa: E402
-from experiments.configs import base  # noqa: E402
+from helpers import save_untrained_run, tiny_run_config  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXAMPLE = os.path.join(REPO, "examples", "scenes", "carry_box.yaml")
@@ -24,33 +24,10 @@ T = 8
 HALF_EXTENT = np.array([2.4, 1.2, 2.4])
 
 
-def _tiny_config():
-  c = base.get_config("hoi", "tiny")
-  c.model.grid_shape = (8, 8, 8)
-  c.model.num_frames = T
-  c.model.time_dim = 32
-  c.model.widths = (8,)
-  c.model.blocks_per_level = (1,)
-  c.model.attention_levels = ()
-  c.model.cond_widths = (8, 16)
-  c.diffusion.num_steps = 50
-  c.data.synthetic_sequences = 2
-  c.data.text_encoder = "hash"
-  return c
-
-
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
-  from uniinter_jax.train import checkpoint as ckpt_lib
-  from uniinter_jax.train.setup import Setup
-  from uniinter_jax.train.state import create_state
   wd = str(tmp_path_factory.mktemp("run"))
-  c = _tiny_config()
-  with open(os.path.join(wd, "config.json"), "w") as f:
-    f.write(c.to_json_best_effort(indent=2))
-  ckpt = ckpt_lib.Checkpointer(wd, c)
-  ckpt.save(3, create_state(Setup.from_config(c), 0), {})
-  ckpt.close()
+  save_untrained_run(wd, tiny_run_config("hoi", T), step=3)
   return wd
 
 

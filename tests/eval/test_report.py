@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from experiments.configs import base
+from helpers import save_untrained_run, tiny_run_config
 from uniinter_jax.data import pipeline
 from uniinter_jax.eval import report
 from uniinter_jax.generate import Generator
@@ -17,44 +17,12 @@ from uniinter_jax.generate import Generator
 T = 8
 
 
-def _config(representation="heatmap"):
-  c = base.get_config("unified", "tiny")
-  c.model.grid_shape = (8, 8, 8)
-  c.model.num_frames = T
-  c.model.time_dim = 32
-  c.model.widths = (8,)
-  c.model.blocks_per_level = (1,)
-  c.model.attention_levels = ()
-  c.model.cond_widths = (8, 16)
-  c.model.regression_hidden = 16
-  c.model.representation = representation
-  c.diffusion.num_steps = 50
-  c.data.synthetic_sequences = 2
-  c.data.text_encoder = "hash"
-  return c
-
-
-def _save_run(wd, c, *, ema_offset=0.0, step=5):
-  from uniinter_jax.train import checkpoint as ckpt_lib
-  from uniinter_jax.train.setup import Setup
-  from uniinter_jax.train.state import create_state
-  os.makedirs(wd, exist_ok=True)
-  with open(os.path.join(wd, "config.json"), "w") as f:
-    f.write(c.to_json_best_effort(indent=2))
-  state = create_state(Setup.from_config(c), 0)
-  state = state.replace(ema_params=jax.tree_util.tree_map(lambda p: p + ema_offset, state.ema_params))
-  ckpt = ckpt_lib.Checkpointer(wd, c)
-  ckpt.save(step, state, {})
-  ckpt.close()
-  return state
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
   root = tmp_path_factory.mktemp("runs")
   heat, reg = str(root / "heat"), str(root / "reg")
-  state = _save_run(heat, _config(), ema_offset=0.01)
-  _save_run(reg, _config("regression"), step=7)
+  state = save_untrained_run(heat, tiny_run_config("unified", T), step=5, ema_offset=0.01)
+  save_untrained_run(reg, tiny_run_config("unified", T, representation="regression"), step=7)
   return heat, reg, state
 
 

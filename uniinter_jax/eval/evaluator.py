@@ -356,7 +356,7 @@ class Evaluator:
       ckptr.wait_until_finished()
       ckptr.close()
       meta = {"version": VERSION, "config": self.config.to_dict(), "class_names": list(self.class_names),
-              "num_features": NUM_FEATURES, "report": _jsonable(self.report)}
+              "num_features": NUM_FEATURES, "report": jsonable(self.report)}
       with open(os.path.join(tmp, METADATA_FILE), "w") as f:
         json.dump(meta, f, indent=2, sort_keys=True)
       os.rename(tmp, path)
@@ -366,11 +366,12 @@ class Evaluator:
     return path
 
 
-def _jsonable(x):
+def jsonable(x):
+  """x with numpy scalars / arrays as Python numbers / lists and dict keys as strings."""
   if isinstance(x, dict):
-    return {str(k): _jsonable(v) for k, v in x.items()}
+    return {str(k): jsonable(v) for k, v in x.items()}
   if isinstance(x, (list, tuple)):
-    return [_jsonable(v) for v in x]
+    return [jsonable(v) for v in x]
   if isinstance(x, np.ndarray):
     return x.tolist()
   if isinstance(x, np.generic):

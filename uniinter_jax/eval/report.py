@@ -62,15 +62,15 @@ class Settings:
   per window; repetitions: HHI / HSI samples per window (the protocol's seeds).
   """
   split: str = "test"
-  num_sequences: int = 4
+  num_sequences: int = 2
   windows: str = "sliding"
   num_samples: int = 20
   repetitions: int = 3
-  num_steps: int = 20
+  num_steps: int = 10
   eta: float = 0.0
   guidance: float | None = None
   seed: int = 0
-  chunk: int = 8
+  chunk: int = 32
 
   def __post_init__(self):
     for f in ("num_samples", "repetitions", "num_steps", "chunk"):
@@ -190,11 +190,11 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
     if source != "synthetic":
       raise ValueError("tasks: the HHI protocol's motion evaluator is trained on the synthetic benchmark's "
                        "action classes; on official data, evaluate hoi / hsi only (--tasks=hoi,hsi)")
-    from uniinter_jax.eval.evaluator import evaluator_path, get_or_train_evaluator
+    from uniinter_jax.eval.evaluator import evaluator_path, get_or_train_evaluator, jsonable
     cache = evaluator_dir or os.path.join(os.path.dirname(os.path.abspath(workdir)), "evaluators")
     evaluator = get_or_train_evaluator(cache, main.num_frames, evaluator_config, log=say)
     result["evaluator"] = {"path": evaluator_path(cache, main.num_frames), "config": evaluator.config.to_dict(),
-                           "report": _jsonable(evaluator.report)}
+                           "report": jsonable(evaluator.report)}
 
   for task in tasks:
     samples = task_samples(main.config, task, settings.split, settings.num_sequences)
@@ -230,16 +230,6 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
         entry["protocols"][p]["wall_s"][label] = dt
     result["tasks"][task] = entry
   return result
-
-
-def _jsonable(x):
-  if isinstance(x, dict):
-    return {str(k): _jsonable(v) for k, v in x.items()}
-  if isinstance(x, (list, tuple)):
-    return [_jsonable(v) for v in x]
-  if isinstance(x, (np.floating, np.integer)):
-    return x.item()
-  return x
 
 
 def _fmt(fig: dict, key: str, digits: int) -> str:

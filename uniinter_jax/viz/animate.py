@@ -115,6 +115,19 @@ def _limits(arrays: list[np.ndarray], a: int, b: int, pad: float = 0.2):
   return lo, hi
 
 
+def checked_inputs(joints, entities, ground_truth):
+  """(joints f32[T, 22, 3], ground truth or None, Entities checked against T) for the
+  drawing and export functions; a Sample becomes its Entities."""
+  j = _check_motion("joints", joints)
+  T = j.shape[0]
+  gt = None if ground_truth is None else _check_motion("ground_truth", ground_truth, T)
+  if isinstance(entities, Sample):
+    entities = Entities.from_sample(entities)
+  ent = entities if entities is not None else Entities()
+  ent.check(T)
+  return j, gt, ent
+
+
 def animate(joints: np.ndarray, entities: Entities | Sample | None = None, path: str = "motion.gif", *,
             views: Sequence[str] = ("side", "top"), fps: int = 30, title: str = "",
             ground_truth: np.ndarray | None = None, max_points: int = 400, dpi: int = 72,
@@ -139,13 +152,8 @@ def animate(joints: np.ndarray, entities: Entities | Sample | None = None, path:
     ValueError naming the argument (shapes, views, extension); RuntimeError
     naming ffmpeg when an .mp4 is asked for without it.
   """
-  j = _check_motion("joints", joints)
+  j, gt, ent = checked_inputs(joints, entities, ground_truth)
   T = j.shape[0]
-  gt = None if ground_truth is None else _check_motion("ground_truth", ground_truth, T)
-  if isinstance(entities, Sample):
-    entities = Entities.from_sample(entities)
-  ent = entities if entities is not None else Entities()
-  ent.check(T)
   views = tuple(views)
   if not views or any(v not in VIEWS for v in views):
     raise ValueError(f"views: expected a non-empty sequence of {tuple(VIEWS)}, got {views!r}")

@@ -20,7 +20,7 @@ import numpy as np
 
 from uniinter_jax import skeleton as sk
 from uniinter_jax.data.sample import Sample
-from uniinter_jax.viz.animate import Entities, _check_motion, _subsample
+from uniinter_jax.viz.animate import Entities, _subsample, checked_inputs
 
 START_COLOUR = np.array([68, 1, 84], np.float64)  # viridis' ends
 END_COLOUR = np.array([253, 231, 37], np.float64)
@@ -87,13 +87,8 @@ def export_glb(path: str, joints: np.ndarray, entities: Entities | Sample | None
   tm = _trimesh()
   if not str(path).lower().endswith(".glb"):
     raise ValueError(f"path: expected a file ending in .glb, got {path!r}")
-  j = _check_motion("joints", joints)
+  j, gt, ent = checked_inputs(joints, entities, ground_truth)
   T = j.shape[0]
-  gt = None if ground_truth is None else _check_motion("ground_truth", ground_truth, T)
-  if isinstance(entities, Sample):
-    entities = Entities.from_sample(entities)
-  ent = entities if entities is not None else Entities()
-  ent.check(T)
   if ent.object_meshes and len(ent.object_meshes) != len(ent.objects):
     raise ValueError(f"entities.object_meshes: expected one per object ({len(ent.objects)}), "
                      f"got {len(ent.object_meshes)}")
