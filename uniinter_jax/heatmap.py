@@ -85,6 +85,17 @@ def outer3(fx: jax.Array, fy: jax.Array, fz: jax.Array) -> jax.Array:
   return fx[..., :, None, None] * fy[..., None, :, None] * fz[..., None, None, :]
 
 
+def outer3_folded(fx: jax.Array, fy: jax.Array, fz: jax.Array) -> jax.Array:
+  """Dense volumes in the denoiser's channels-last ("folded") layout.
+
+  fx f32[B, T, K, X], fy [B, T, K, Y], fz [B, T, K, Z] -> f32[B, X, Y, Z, T * K] with
+  channel t * K + k (`models.unet.fold_motion(outer3(fx, fy, fz))`, without a transpose).
+  """
+  b, t, k = fx.shape[:3]
+  gx, gy, gz = (f.reshape(b, t * k, f.shape[-1]).swapaxes(1, 2) for f in (fx, fy, fz))
+  return gx[:, :, None, None, :] * gy[:, None, :, None, :] * gz[:, None, None, :, :]
+
+
 def gaussian_heatmap(joints: jax.Array, grid: Grid, sigma=3.0, *, eps: float = 0.0) -> jax.Array:
   """Normalised Gaussian heatmap targets.
 

@@ -26,7 +26,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from uniinter_jax import _validate
+from uniinter_jax import _validate, heatmap
 from uniinter_jax import skeleton as sk
 from uniinter_jax.grid import Grid
 
@@ -43,6 +43,10 @@ class LossConfig:
   units: joint units for the paper variant, "metres" (default) or "voxels"
     (the official code's); the official variant always uses voxels.
   *_weight: lambda of each term; L_rec has weight `rec_weight`.
+  fused: how the training step computes L_rec and the decode (not what it computes):
+    False (default) materialises the dense target and the softmax volumes; True uses
+    `fused_heatmap_terms` on the logits and the target's 1-D factors (same values to float
+    rounding, the target is never stored; see docs/deviations.md).
   """
   variant: str = "paper"
   units: str = "metres"
@@ -51,6 +55,7 @@ class LossConfig:
   vel_weight: float = 0.1
   sk_weight: float = 0.1
   ori_weight: float = 1.0
+  fused: bool = False
 
   def __post_init__(self):
     if self.variant not in VARIANTS:
@@ -220,11 +225,97 @@ def official_terms(pred_heatmap, target_heatmap, pred_voxels, target_voxels, mas
   return terms
 
 
+# -- fused heatmap terms ----------------------------------------------------------------
+
+def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Array | None = None,
+                        variant: str = "paper", channels_last: bool = False
+                        ) -> tuple[jax.Array, jax.Array]:
+  """Per-sample L_rec and the soft-argmax joints straight from the denoiser's logits.
+
+  Equal (to float rounding) to `softmax_volume` -> `reconstruction` / the official heatmap
+  term, and `heatmap.decode`, against the target `heatmap.outer3(*factors)`; but the target
+  only ever appears inside fused reductions (a broadcast product of three 1-D factors), and
+  the softmax is recomputed from the logits inside each reduction, so under jit nothing of
+  the size of a heatmap batch is stored but the logits themselves (and, in the backward
+  pass, their gradient).
+
+  Args:
+    logits: f32[B, T, K, X, Y, Z], or with `channels_last` f32[B, X, Y, Z, T * K] (channel
+      t * K + k: `Denoiser(..., return_logits=True, channels_last=True)`).
+    factors: (f_x f32[B, T, K, X], f_y [B, T, K, Y], f_z [B, T, K, Z]) of the target
+      (`heatmap.gaussian_factors`).
+    grid: the voxel grid (decode to world metres).
+    mask: optional bool[B, T, K] validity.
+    variant: "paper" (masked mean over valid (t, k) of the voxel-mean squared error, as
+      `reconstruction`) or "official" (MSE + L1 of the mask-multiplied volumes over all
+      elements, as `official_terms`' "rec").
+  Returns:
+    (rec f32[B] per sample, pred_joints f32[B, T, K, 3] world metres).
+  """
+  if not isinstance(grid, Grid):
+    raise ValueError(f"grid: expected a uniinter_jax.Grid, got {type(grid).__name__}")
+  if variant not in VARIANTS:
+    raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+  if len(factors) != 3:
+    raise ValueError(f"factors: expected (f_x, f_y, f_z), got {len(factors)} arrays")
+  logits = jnp.asarray(logits)
+  dtype = jnp.promote_types(logits.dtype, jnp.float32)
+  logits = logits.astype(dtype)
+  fx, fy, fz = (jnp.asarray(f).astype(dtype) for f in factors)
+  if fx.ndim != 4:
+    raise ValueError(f"factors: expected f_x of shape [B, T, K, X], got {fx.shape}")
+  b, t, k = fx.shape[:3]
+  sizes = tuple(grid.shape)
+  expected = (b,) + sizes + (t * k,) if channels_last else (b, t, k) + sizes
+  if tuple(jnp.shape(logits)) != expected:
+    raise ValueError(f"logits: expected shape {expected} (channels_last={channels_last}), got "
+                     f"{tuple(jnp.shape(logits))}")
+  for name, f, n in (("f_y", fy, sizes[1]), ("f_z", fz, sizes[2]), ("f_x", fx, sizes[0])):
+    if f.shape != (b, t, k, n):
+      raise ValueError(f"factors: expected {name} of shape {(b, t, k, n)}, got {f.shape}")
+  m = None if mask is None else _mask_for(mask, (b, t, k)).astype(dtype)
+  c = t * k
+  if channels_last:  # logits [B, X, Y, Z, C]; factors as [B, n, C]
+    vox = (1, 2, 3)
+    target = heatmap.outer3_folded(fx, fy, fz)
+    marg_axes, marg_axis = ((2, 3), (1, 3), (1, 2)), 1
+  else:  # logits [B, T, K, X, Y, Z]
+    vox = (3, 4, 5)
+    target = fx[..., :, None, None] * fy[..., None, :, None] * fz[..., None, None, :]
+    marg_axes, marg_axis = ((4, 5), (3, 5), (3, 4)), -1
+  p = jnp.exp(logits - jax.nn.logsumexp(logits, axis=vox, keepdims=True))
+  diff = p - target
+  sq = jnp.sum(diff * diff, axis=vox)  # [B, C] or [B, T, K]
+  coords = []
+  for axes, n in zip(marg_axes, sizes):
+    marg = jnp.sum(p, axis=axes)
+    idx = jnp.arange(n, dtype=dtype)
+    idx = idx[None, :, None] if channels_last else idx
+    coords.append(jnp.sum(marg * idx, axis=marg_axis) / jnp.sum(marg, axis=marg_axis))
+  voxel = jnp.stack(coords, axis=-1).reshape(b, t, k, 3)
+  sq = sq.reshape(b, t, k)
+  volume = float(sizes[0] * sizes[1] * sizes[2])
+  if variant == "paper":
+    per_tk = sq / volume
+    if m is None:
+      rec = jnp.mean(per_tk, axis=(1, 2))
+    else:
+      rec = jnp.sum(per_tk * m, axis=(1, 2)) / jnp.maximum(jnp.sum(m, axis=(1, 2)), 1.0)
+  else:
+    ab = jnp.sum(jnp.abs(diff), axis=vox).reshape(b, t, k)
+    per_tk = sq + ab
+    if m is not None:
+      per_tk = per_tk * m
+    rec = jnp.sum(per_tk, axis=(1, 2)) / (t * k * volume)
+  return rec, grid.voxel_to_world(voxel)
+
+
 # -- total ---------------------------------------------------------------------------
 
 def total(pred_joints: jax.Array, target_joints: jax.Array, grid: Grid, *,
           pred_heatmap: jax.Array | None = None, target_heatmap: jax.Array | None = None,
-          mask: jax.Array | None = None, config: LossConfig = LossConfig()) -> tuple[jax.Array, dict]:
+          mask: jax.Array | None = None, config: LossConfig = LossConfig(),
+          rec: jax.Array | None = None) -> tuple[jax.Array, dict]:
   """The weighted training loss and its unweighted terms.
 
   Args:
@@ -236,6 +327,8 @@ def total(pred_joints: jax.Array, target_joints: jax.Array, grid: Grid, *,
       regression representation) the L_rec term is left out.
     mask: optional bool[..., T, 22] validity (`heatmap.valid_mask`).
     config: which variant and weights.
+    rec: optional precomputed unweighted L_rec scalar (e.g. one sample of
+      `fused_heatmap_terms`), used instead of the heatmaps (give neither heatmap then).
   Returns:
     (loss scalar, {"rec", "pos", "vel", "sk", "ori": unweighted scalars}).
   """
@@ -246,6 +339,8 @@ def total(pred_joints: jax.Array, target_joints: jax.Array, grid: Grid, *,
   _pair(pred_joints, target_joints, (None, sk.NUM_JOINTS, 3), ("pred_joints", "target_joints"))
   if (pred_heatmap is None) != (target_heatmap is None):
     raise ValueError("pred_heatmap/target_heatmap: give both or neither")
+  if rec is not None and pred_heatmap is not None:
+    raise ValueError("rec: expected None when the heatmaps are given (the term comes from one or the other)")
   if config.variant == "official":
     terms = official_terms(pred_heatmap, target_heatmap, grid.world_to_voxel(pred_joints),
                            grid.world_to_voxel(target_joints), mask)
@@ -257,6 +352,8 @@ def total(pred_joints: jax.Array, target_joints: jax.Array, grid: Grid, *,
              "sk": skeleton(pj, tj, mask), "ori": orientation(pj, tj, mask)}
     if pred_heatmap is not None:
       terms["rec"] = reconstruction(pred_heatmap, target_heatmap, mask)
+  if rec is not None:
+    terms["rec"] = jnp.asarray(rec, jnp.float32)
   weights = {"rec": config.rec_weight, "pos": config.pos_weight, "vel": config.vel_weight,
              "sk": config.sk_weight, "ori": config.ori_weight}
   loss = sum(weights[k] * v for k, v in terms.items())

@@ -31,6 +31,7 @@ class ResBlock(nn.Module):
     dropout: rate applied after the FiLMs when not `deterministic` (official: 0).
     deterministic: True disables dropout.
     dtype: compute dtype.
+    conv_impl: 'xla' or 'matmul' (see `layers.Conv3d`).
   Call args:
     x: [B, X, Y, Z, C_in]; emb: f32[B, E] (time + text embedding);
     cond: [B, X, Y, Z, C_cond] condition feature at this resolution, or None.
@@ -43,12 +44,13 @@ class ResBlock(nn.Module):
   dropout: float = 0.0
   deterministic: bool = True
   dtype: Any = jnp.float32
+  conv_impl: str = "xla"
 
   @nn.compact
   def __call__(self, x: jax.Array, emb: jax.Array, cond: jax.Array | None) -> jax.Array:
     c = self.features
     h = GroupNorm(self.num_groups, self.norm_eps, self.dtype, name="norm1")(x)
-    h = nn.silu(Conv3d(c, 3, dtype=self.dtype, name="conv1")(h))
+    h = nn.silu(Conv3d(c, 3, dtype=self.dtype, impl=self.conv_impl, name="conv1")(h))
     scale, shift = jnp.split(Dense(2 * c, dtype=self.dtype, name="time_film")(emb), 2, axis=-1)
     h = h * (1 + scale[:, None, None, None, :]) + shift[:, None, None, None, :]
     if cond is not None:
@@ -59,7 +61,7 @@ class ResBlock(nn.Module):
     if self.dropout > 0:
       h = nn.Dropout(self.dropout, deterministic=self.deterministic)(h)
     h = GroupNorm(self.num_groups, self.norm_eps, self.dtype, name="norm2")(h)
-    h = nn.silu(Conv3d(c, 3, dtype=self.dtype, name="conv2")(h))
+    h = nn.silu(Conv3d(c, 3, dtype=self.dtype, impl=self.conv_impl, name="conv2")(h))
     skip = x.astype(self.dtype) if x.shape[-1] == c else Dense(c, dtype=self.dtype, name="shortcut")(x)
     return h + skip
 
@@ -100,16 +102,18 @@ class AttentionBlock(nn.Module):
 class Downsample(nn.Module):
   """Stride-2 3^3 conv: [B, X, Y, Z, C] -> [B, ceil(X/2), ceil(Y/2), ceil(Z/2), C]."""
   dtype: Any = jnp.float32
+  conv_impl: str = "xla"
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
-    return Conv3d(x.shape[-1], 3, stride=2, dtype=self.dtype, name="down")(x)
+    return Conv3d(x.shape[-1], 3, stride=2, dtype=self.dtype, impl=self.conv_impl, name="down")(x)
 
 
 class Upsample(nn.Module):
   """Nearest x2 then 3^3 conv: [B, X, Y, Z, C] -> [B, 2X, 2Y, 2Z, C]."""
   dtype: Any = jnp.float32
+  conv_impl: str = "xla"
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
-    return Conv3d(x.shape[-1], 3, dtype=self.dtype, name="up")(upsample_nearest(x, 2))
+    return Conv3d(x.shape[-1], 3, dtype=self.dtype, impl=self.conv_impl, name="up")(upsample_nearest(x, 2))

@@ -30,6 +30,7 @@ class ConditionPyramid(nn.Module):
     widths: cond_widths, L + 1 entries.
     kernel: kernel of the stride-2 convs (official 5).
     num_groups, norm_eps, dtype: as the U-Net blocks.
+    conv_impl: 'xla' or 'matmul' (see `layers.Conv3d`).
   Call args:
     uiv: f32[B, T, X, Y, Z, 3] one-hot occupancy (other human, object, scene).
   Returns:
@@ -40,16 +41,18 @@ class ConditionPyramid(nn.Module):
   num_groups: int = 8
   norm_eps: float = 1e-5
   dtype: Any = jnp.float32
+  conv_impl: str = "xla"
 
   @nn.compact
   def __call__(self, uiv: jax.Array) -> list[jax.Array]:
     x = fold_uiv(uiv).astype(self.dtype)
-    h = Conv3d(self.widths[0], 3, dtype=self.dtype, name="stem_conv")(x)
+    h = Conv3d(self.widths[0], 3, dtype=self.dtype, impl=self.conv_impl, name="stem_conv")(x)
     h = nn.silu(GroupNorm(self.num_groups, self.norm_eps, self.dtype, name="stem_norm")(h))
     h = Dense(self.widths[0], dtype=self.dtype, name="stem_proj")(h)
     features = [h]
     for i, width in enumerate(self.widths[1:], start=1):
-      h = Conv3d(width, self.kernel, stride=2, dtype=self.dtype, name=f"down{i}_conv")(h)
+      h = Conv3d(width, self.kernel, stride=2, dtype=self.dtype, impl=self.conv_impl,
+                 name=f"down{i}_conv")(h)
       h = nn.silu(GroupNorm(self.num_groups, self.norm_eps, self.dtype, name=f"down{i}_norm")(h))
       features.append(h)
     return features

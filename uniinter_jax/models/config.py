@@ -22,6 +22,7 @@ import jax.numpy as jnp
 REPRESENTATIONS = ("heatmap", "regression")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked")
+CONV_IMPLS = ("xla", "matmul")
 
 
 def _ceil_half(n: int) -> int:
@@ -61,6 +62,9 @@ class ModelConfig:
     attention_impl: 'auto' (jax.nn.dot_product_attention picks), 'xla', 'cudnn' or
       'chunked' (query-blocked, never materialises the N x N matrix, remat per block).
     attention_chunk_size: query block length for 'chunked'.
+    conv_impl: how every 3-D convolution runs: 'xla' (default, `lax.conv_general_dilated`) or
+      'matmul' (`layers.conv3d_matmul`: im2col or shift-sum around one GEMM; same parameters,
+      same result to float rounding; several times faster on XLA's CPU backend).
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
@@ -84,6 +88,7 @@ class ModelConfig:
   remat: bool = False
   attention_impl: str = "auto"
   attention_chunk_size: int = 1024
+  conv_impl: str = "xla"
 
   def __post_init__(self):
     # Normalise list-valued fields (e.g. from ml_collections) to tuples so the config hashes.
@@ -174,6 +179,8 @@ class ModelConfig:
       fail("dtype", f"one of {DTYPES}", self.dtype)
     if self.attention_impl not in ATTENTION_IMPLS:
       fail("attention_impl", f"one of {ATTENTION_IMPLS}", self.attention_impl)
+    if self.conv_impl not in CONV_IMPLS:
+      fail("conv_impl", f"one of {CONV_IMPLS}", self.conv_impl)
     if not 0.0 <= self.dropout < 1.0:
       fail("dropout", "a rate in [0, 1)", self.dropout)
     factor = 2 ** num_levels

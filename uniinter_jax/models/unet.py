@@ -8,7 +8,11 @@
     uiv  f32[B, T, X, Y, Z, 3]  occupancy (other human, object, scene)
     text f32[B, D_text]         CLIP text features
     ->   f32[B, T, K, X, Y, Z]  softmax over the X*Y*Z voxels per (t, k) (sums to 1), or the
-                                float32 logits with `return_logits=True`.
+                                float32 logits with `return_logits=True`; with
+                                `return_logits=True, channels_last=True`, x_t is given and the
+                                logits returned in the folded layout f32[B, X, Y, Z, T*K]
+                                (`fold_motion`; no transposes; what the fused training step
+                                and `losses.fused_heatmap_terms` use).
   regression representation ("w/o space dist" ablation):
     x_t  f32[B, T, K, 3]        noisy joint coordinates (diffusion units)
     ->   f32[B, T, K, 3]        predicted clean coordinates (same units).
@@ -62,14 +66,16 @@ class Denoiser(nn.Module):
   """
   config: ModelConfig
 
-  def check_inputs(self, x_t, t, uiv, text) -> None:
+  def check_inputs(self, x_t, t, uiv, text, channels_last: bool = False) -> None:
     """Raise ValueError naming the first argument whose shape disagrees with the config."""
     cfg = self.config
     if x_t.ndim < 1:
       raise ValueError(f"Denoiser: x_t must have a batch axis, got shape {x_t.shape}")
     b = x_t.shape[0]
     tk = (b, cfg.num_frames, cfg.num_joints)
-    if cfg.representation == "heatmap":
+    if channels_last:
+      _expect_shape("x_t", x_t, (b,) + tuple(cfg.grid_shape) + (cfg.motion_channels,))
+    elif cfg.representation == "heatmap":
       _expect_shape("x_t", x_t, tk + tuple(cfg.grid_shape))
     else:
       _expect_shape("x_t", x_t, tk + (3,))
@@ -79,16 +85,21 @@ class Denoiser(nn.Module):
 
   @nn.compact
   def __call__(self, x_t: jax.Array, t: jax.Array, uiv: jax.Array, text: jax.Array, *,
-               train: bool, return_logits: bool = False) -> jax.Array:
+               train: bool, return_logits: bool = False, channels_last: bool = False) -> jax.Array:
     cfg = self.config
-    self.check_inputs(x_t, t, uiv, text)
+    if channels_last and not (return_logits and cfg.representation == "heatmap"):
+      raise ValueError("Denoiser: channels_last=True needs return_logits=True and representation='heatmap', "
+                       f"got return_logits={return_logits}, representation={cfg.representation!r}")
+    self.check_inputs(x_t, t, uiv, text, channels_last)
     dtype = cfg.compute_dtype
     emb = TimeTextEmbedding(cfg.time_dim, name="embed")(t, text)
     conds = ConditionPyramid(cfg.cond_widths, cfg.cond_kernel, cfg.num_groups, cfg.norm_eps,
-                             dtype, name="cond")(uiv)
+                             dtype, cfg.conv_impl, name="cond")(uiv)
     if cfg.representation == "heatmap":
-      h = self._unet(fold_motion(x_t).astype(dtype), emb, conds, train)
-      logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, name="out_conv")(h)
+      h = self._unet((x_t if channels_last else fold_motion(x_t)).astype(dtype), emb, conds, train)
+      logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(h)
+      if channels_last:
+        return logits.astype(jnp.float32)
       logits = unfold_motion(logits.astype(jnp.float32), cfg.num_frames, cfg.num_joints)
       return logits if return_logits else voxel_softmax(logits)
     if return_logits:
@@ -105,7 +116,7 @@ class Denoiser(nn.Module):
   def _res(self, cls, width, train, name):
     cfg = self.config
     return cls(width, cfg.num_groups, cfg.norm_eps, cfg.dropout, not train, cfg.compute_dtype,
-               name=name)
+               cfg.conv_impl, name=name)
 
   def _attn(self, cls, name):
     cfg = self.config
@@ -122,7 +133,7 @@ class Denoiser(nn.Module):
         h = self._res(res_cls, width, train, f"enc{level}_res{j}")(h, emb, conds[level])
         if level in cfg.attention_levels:
           h = self._attn(attn_cls, f"enc{level}_attn{j}")(h)
-      h = Downsample(cfg.compute_dtype, name=f"enc{level}_down")(h)
+      h = Downsample(cfg.compute_dtype, cfg.conv_impl, name=f"enc{level}_down")(h)
       skips.append(h)
     for j in range(cfg.bottleneck_blocks):
       if j > 0 and cfg.bottleneck_attention:
@@ -141,7 +152,7 @@ class Denoiser(nn.Module):
         h = self._res(res_cls, cfg.widths[level], train, f"dec{level}_res{j}")(h, emb, conds[level + 1])
         if level in cfg.attention_levels:
           h = self._attn(attn_cls, f"dec{level}_attn{j}")(h)
-      h = Upsample(cfg.compute_dtype, name=f"dec{level}_up")(h)
+      h = Upsample(cfg.compute_dtype, cfg.conv_impl, name=f"dec{level}_up")(h)
     return h
 
   def _regression(self, x_t, emb, conds, train):
