@@ -53,6 +53,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.loss.vel_weight = 0.1
   c.loss.sk_weight = 0.1
   c.loss.ori_weight = 1.0
+  c.loss.fused = False  # True: the heatmap terms from the logits and the target's 1-D factors (docs/benchmarks.md)
 
   c.optim = ml_collections.ConfigDict()
   c.optim.lr = 3e-5
@@ -72,6 +73,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.train.log_every = 100
   c.train.stop_at = 0  # > 0: stop (with a checkpoint) at this step, e.g. to test resume
   c.train.async_checkpoints = False
+  c.train.num_microbatches = 1  # > 1: accumulate the gradient over slices of the local batch (less memory)
 
   c.data = ml_collections.ConfigDict()
   c.data.root = ""  # empty: $UNIINTER_DATA or the synthetic benchmark

@@ -45,7 +45,18 @@ def test_fingerprint_tolerates_model_fields_added_later_at_their_default():
   c = base.get_config("unified", "tiny")
   c.data.text_encoder = "hash"
   saved = fingerprint(c)
-  del saved["model"]["remat"]  # a checkpoint written before the field existed
+  del saved["model"]["bottleneck_attention"]  # a checkpoint written before the field existed
   assert fingerprint_diff(saved, fingerprint(c)) == []
-  c.model.remat = True  # ... but not at another value
-  assert fingerprint_diff(saved, fingerprint(c)) == ["model.remat: checkpoint '<missing>' vs config True"]
+  c.model.bottleneck_attention = False  # ... but not at another value
+  assert fingerprint_diff(saved, fingerprint(c)) == [
+      "model.bottleneck_attention: checkpoint '<missing>' vs config False"]
+
+
+def test_fingerprint_ignores_how_the_model_is_computed():
+  c = base.get_config("unified", "tiny")
+  c.data.text_encoder = "hash"
+  saved = fingerprint(c)
+  c.model.conv_impl, c.model.remat, c.model.attention_impl = "matmul", True, "chunked"
+  assert fingerprint_diff(saved, fingerprint(c)) == []
+  old = dict(saved, model=dict(saved["model"], conv_impl="xla", remat=False))  # as older versions wrote it
+  assert fingerprint_diff(old, fingerprint(c)) == []

@@ -117,7 +117,7 @@ def train(config, workdir: str, *, verbose: bool = True) -> dict:
        f"{mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
        f"{config.train.batch_size}, steps {start} -> {end}")
 
-  step_fn = make_train_step(setup)
+  step_fn = make_train_step(setup, num_microbatches=int(config.train.get("num_microbatches", 1)))
   p_step = jax.jit(step_fn, in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
   logger = log_lib.MetricsLogger(workdir, enabled=(jax.process_index() == 0))
   progress = log_lib.Progress(num_steps, start, enabled=verbose and jax.process_index() == 0)

@@ -43,13 +43,15 @@ def grid_for(model: ModelConfig) -> Grid:
 
 
 def loss_config(config) -> LossConfig:
-  """LossConfig from `config.loss` (variant paper|official and the lambdas)."""
+  """LossConfig from `config.loss` (variant paper|official, the lambdas, and `fused`: how
+  the step computes the heatmap terms, see `LossConfig.fused`)."""
   l = config.loss
+  fused = bool(l.get("fused", False))
   if l.variant == "official":
-    return LossConfig.official()
+    return LossConfig.official(fused=fused)
   return LossConfig(variant=l.variant, units=l.units, rec_weight=float(l.rec_weight),
                     pos_weight=float(l.pos_weight), vel_weight=float(l.vel_weight),
-                    sk_weight=float(l.sk_weight), ori_weight=float(l.ori_weight))
+                    sk_weight=float(l.sk_weight), ori_weight=float(l.ori_weight), fused=fused)
 
 
 def learning_rate(config) -> optax.Schedule:
@@ -105,14 +107,21 @@ def _text_kind(config) -> str:
   return text_encoder_kind(config)
 
 
+# ModelConfig fields that choose how the same function is computed (kernels, memory
+# strategy, compute precision), not what the parameters mean: a checkpoint restores under
+# any of their values.
+IMPLEMENTATION_FIELDS = ("dtype", "remat", "attention_impl", "attention_chunk_size", "conv_impl")
+
+
 def fingerprint(config) -> dict:
   """What must match for a checkpoint's parameters to mean anything in this run:
-  the full model config, the grid, the diffusion length and the text encoder
-  (its kind and weights file: a checkpoint refuses another encoder's
+  the model config (less `IMPLEMENTATION_FIELDS`), the grid, the diffusion length and
+  the text encoder (its kind and weights file: a checkpoint refuses another encoder's
   features). JSON-able."""
   model = model_config(config)
   grid = grid_for(model)
-  out = {"model": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(model).items()},
+  fields = {k: v for k, v in dataclasses.asdict(model).items() if k not in IMPLEMENTATION_FIELDS}
+  out = {"model": {k: (list(v) if isinstance(v, tuple) else v) for k, v in fields.items()},
          "grid": {"shape": list(grid.shape), "voxel_size": [float(v) for v in grid.voxel_size],
                   "min_bound": [float(v) for v in grid.min_bound]},
          "diffusion_steps": int(config.diffusion.num_steps),
@@ -138,6 +147,8 @@ def fingerprint_diff(saved: dict, current: dict) -> list[str]:
   diffs = []
 
   def walk(a, b, path):
+    if path.startswith("model.") and path.split(".", 1)[1] in IMPLEMENTATION_FIELDS:
+      return  # written by older versions; not part of what must match
     if a == "<missing>" and path.startswith("model.") and path.count(".") == 1 \
         and b == _model_default(path.split(".", 1)[1]):
       return

@@ -4,6 +4,11 @@ Inside the step (all on device): padded points -> UIV (`pipeline.model_inputs`) 
 Gaussian heatmap targets -> diffusion noising at t ~ U{1, N-1} -> Denoiser (x0 prediction)
 -> soft-argmax decode -> `losses.total` -> grads -> optax -> EMA.
 
+With `setup.loss.fused` (heatmap representation), the target enters the noising only as the
+broadcast product of its three 1-D factors and the loss reads the denoiser's channels-last
+logits through `losses.fused_heatmap_terms`: same loss to float rounding, but neither the
+target nor the softmax volumes are ever stored (docs/benchmarks.md, "Full training step").
+
 Sharding invariance: every random draw of sample b comes from
 fold_in(fold_in(state.rng, state.step), sample_id[b]) where sample_id is the loader's
 global draw index (`batch['draw']`, or the sample's global position), and the loss is the
@@ -38,15 +43,26 @@ def _sample_ids(batch: dict, axis_name) -> jax.Array:
   return (offset + jnp.arange(b)).astype(jnp.int32)
 
 
-def _per_sample_draws(key, ids, x0_shape, num_steps: int):
-  """Per-sample (t int32[B], noise f32[B, ...], u_uiv f32[B], u_text f32[B])."""
+def _per_sample_draws(key, ids, x0_shape, num_steps: int, *, rbg_noise: bool = False):
+  """Per-sample (t int32[B], noise f32[B, ...], u_uiv f32[B], u_text f32[B]).
+
+  rbg_noise: draw the noise from XLA's RngBitGenerator seeded by the sample's threefry key
+  instead of threefry itself, whose counters and rounds XLA's CPU backend materialises as
+  several u32 arrays of the noise's size. One unbatched draw per sample (a batched
+  RngBitGenerator would mix the samples), so the noise is still a function of the sample id
+  only.
+  """
   def one(i):
     k = jax.random.fold_in(key, i)
     kt, kn, ku, kx = jax.random.split(k, 4)
     t = jax.random.randint(kt, (), 1, num_steps, dtype=jnp.int32)
-    noise = jax.random.normal(kn, x0_shape, jnp.float32)
+    noise = jax.random.bits(kn, (4,), jnp.uint32) if rbg_noise else jax.random.normal(kn, x0_shape, jnp.float32)
     return t, noise, jax.random.uniform(ku, ()), jax.random.uniform(kx, ())
-  return jax.vmap(one)(ids)
+  t, noise, u_uiv, u_text = jax.vmap(one)(ids)
+  if rbg_noise:
+    noise = jnp.stack([jax.random.normal(jax.random.wrap_key_data(noise[i], impl="rbg"), x0_shape, jnp.float32)
+                       for i in range(ids.shape[0])])
+  return t, noise, u_uiv, u_text
 
 
 def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *, train: bool = True):
@@ -60,7 +76,15 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
   joints, mask, uiv = inputs["joints"], inputs["mask"], inputs["uiv"]
   text = jnp.asarray(batch["text_features"], jnp.float32)
   b = joints.shape[0]
-  if cfg.representation == "heatmap":
+  fused = cfg.representation == "heatmap" and setup.loss.fused
+  if fused:
+    # Channels-last from the start: x0 and the noise are formed in the denoiser's folded layout
+    # [B, X, Y, Z, T*K] and the noise comes from RngBitGenerator (`rbg_noise`), so x_t is one
+    # fusion over one bits buffer (other draws than the dense path's, same distribution).
+    factors = heatmap.gaussian_factors(joints, grid, setup.sigma, eps=setup.heatmap_eps)
+    target_hm = None
+    x0 = diffusion.heatmap_to_diffusion(heatmap.outer3_folded(*factors), setup.target_scale)
+  elif cfg.representation == "heatmap":
     target_hm = heatmap.gaussian_heatmap(joints, grid, setup.sigma, eps=setup.heatmap_eps)
     x0 = diffusion.heatmap_to_diffusion(target_hm, setup.target_scale)
   elif cfg.representation == "regression":
@@ -68,11 +92,23 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
     x0 = diffusion.normalize_voxel_coords(grid.world_to_voxel(joints), grid.shape)
   else:
     raise NotImplementedError(f"model.representation={cfg.representation!r}")
-  t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps)
+  t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps, rbg_noise=fused)
   x_t = diffusion.q_sample(setup.schedule, x0, t, noise)
   if setup.p_drop_uiv > 0 or setup.p_drop_text > 0:
     uiv, text = diffusion.mask_conditions(uiv, text, u_uiv >= setup.p_drop_uiv, u_text >= setup.p_drop_text)
   rngs = {"dropout": jax.random.fold_in(key, -1)} if (train and cfg.dropout > 0) else None
+  if fused:
+    logits = Denoiser(cfg).apply(params, x_t, t, uiv, text, train=train, rngs=rngs, return_logits=True,
+                                 channels_last=True)
+    rec, pred_joints = losses.fused_heatmap_terms(logits, factors, grid, mask=mask, variant=setup.loss.variant,
+                                                  channels_last=True)
+    sample_loss, terms = jax.vmap(
+        lambda pj, tj, m, r: losses.total(pj, tj, grid, mask=m, config=setup.loss, rec=r))(
+            pred_joints, joints, mask, rec)
+    metrics = {f"loss_{k}": jnp.mean(v) for k, v in terms.items()}
+    metrics["valid_fraction"] = jnp.mean(mask.astype(jnp.float32))
+    metrics["mpjpe"] = jnp.mean(jnp.linalg.norm(pred_joints - joints, axis=-1))
+    return jnp.mean(sample_loss), metrics
   out = Denoiser(cfg).apply(params, x_t, t, uiv, text, train=train, rngs=rngs)
   if cfg.representation == "heatmap":
     pred_hm = out  # softmax per (t, k): the x0 prediction in heatmap space
@@ -95,9 +131,39 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
   return jnp.mean(sample_loss), metrics
 
 
-def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None):
+def _grads(params, setup: Setup, batch: dict, key, ids, num_microbatches: int):
+  """((loss, metrics), grads) of `loss_fn`, over `num_microbatches` equal slices in a lax.scan.
+
+  Every per-sample draw depends only on the sample id, and the loss is a mean of per-sample
+  losses, so the result equals the whole-batch value (to float rounding), with the
+  activations of one slice alive at a time.
+  """
+  grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+  if num_microbatches == 1:
+    return grad_fn(params, setup, batch, key, ids)
+  b = ids.shape[0]
+  if num_microbatches < 1 or b % num_microbatches:
+    raise ValueError(f"num_microbatches: expected a divisor of the batch size {b}, got {num_microbatches}")
+  split = lambda x: jnp.reshape(x, (num_microbatches, b // num_microbatches) + jnp.shape(x)[1:])  # noqa: E731
+  arrays = {k: split(jnp.asarray(v)) for k, v in batch.items() if k in DEVICE_KEYS}
+
+  def body(acc, xs):
+    mb, mb_ids = xs
+    out = grad_fn(params, setup, mb, key, mb_ids)
+    return jax.tree_util.tree_map(jnp.add, acc, out), None
+
+  shapes = jax.eval_shape(lambda p, mb, i: grad_fn(p, setup, mb, key, i), params,
+                          {k: v[0] for k, v in arrays.items()}, ids[:b // num_microbatches])
+  zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+  total, _ = jax.lax.scan(body, zeros, (arrays, split(ids)))
+  return jax.tree_util.tree_map(lambda x: x / num_microbatches, total)
+
+
+def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None, num_microbatches: int = 1):
   """One update. Pure; with `axis_name`, gradients and metrics are averaged over that axis
   (run under jax.pmap / shard_map); without it, `batch` is the global batch (jax.jit).
+  num_microbatches > 1 computes the gradient slice by slice (`_grads`): same update, less
+  memory (the local batch must divide by it).
 
   Returns (new_state, metrics): metrics are scalars (loss, loss_<term>, grad_norm, lr,
   mpjpe, valid_fraction, finite). A non-finite loss leaves the state unchanged (finite = 0)
@@ -105,7 +171,7 @@ def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None):
   """
   key = jax.random.fold_in(state.rng, state.step)
   ids = _sample_ids(batch, axis_name)
-  (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, setup, batch, key, ids)
+  (loss, metrics), grads = _grads(state.params, setup, batch, key, ids, num_microbatches)
   metrics["loss"] = loss
   if axis_name is not None:
     grads = jax.lax.pmean(grads, axis_name)
@@ -123,8 +189,9 @@ def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None):
   return new, metrics
 
 
-def make_train_step(setup: Setup) -> Callable:
-  """`train_step(state, batch, *, axis_name=None)` with `setup` bound (not yet jitted)."""
+def make_train_step(setup: Setup, *, num_microbatches: int = 1) -> Callable:
+  """`train_step(state, batch, *, axis_name=None)` with `setup` (and `num_microbatches`) bound
+  (not yet jitted)."""
   def step(state, batch, *, axis_name=None):
-    return train_step(setup, state, batch, axis_name=axis_name)
+    return train_step(setup, state, batch, axis_name=axis_name, num_microbatches=num_microbatches)
   return step

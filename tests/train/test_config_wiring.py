@@ -1,0 +1,25 @@
+"""Config switches reach the step: loss.fused and train.num_microbatches."""
+from __future__ import annotations
+
+import pytest
+
+from train_helpers import small_config
+from uniinter_jax.train import loop
+from uniinter_jax.train.setup import Setup
+
+
+@pytest.mark.parametrize("variant", ["paper", "official"])
+def test_loss_fused_from_config(variant):
+  c = small_config()
+  c.loss.variant = variant
+  assert not Setup.from_config(c).loss.fused
+  c.loss.fused = True
+  loss = Setup.from_config(c).loss
+  assert loss.fused and loss.variant == variant
+
+
+def test_num_microbatches_reaches_the_step(tmp_path):
+  c = small_config(num_microbatches=3)  # batch 2 does not split in 3
+  c.data.text_encoder = "hash"
+  with pytest.raises(ValueError, match="num_microbatches: expected a divisor of the batch size 2, got 3"):
+    loop.train(c, str(tmp_path / "run"), verbose=False)
