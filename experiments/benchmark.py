@@ -5,6 +5,7 @@ Suites (each prints ratios against a reference measured in the same run):
   model  denoiser parameters, FLOPs, forward / forward+backward time and memory (issue 3).
   train  training samples/s and peak memory for tiny and small (issue 5).
   data   the host pipeline's samples/s next to training samples/s (issue 4).
+  step   paper_w16 full training step, faithful vs optimised, and DDIM (issue 8).
 
 Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-SUITES = ("ops", "model", "train", "data")
+SUITES = ("ops", "model", "train", "data", "step")
 
 
 def main(argv: list[str] | None = None) -> int:
