@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from uniinter_jax import _validate
 from uniinter_jax.grid import Grid

@@ -274,7 +274,6 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
     if f.shape != (b, t, k, n):
       raise ValueError(f"factors: expected {name} of shape {(b, t, k, n)}, got {f.shape}")
   m = None if mask is None else _mask_for(mask, (b, t, k)).astype(dtype)
-  c = t * k
   if channels_last:  # logits [B, X, Y, Z, C]; factors as [B, n, C]
     vox = (1, 2, 3)
     target = heatmap.outer3_folded(fx, fy, fz)

@@ -145,9 +145,8 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     if swap:
       if sample.subject_body is None or not humans:
         raise ValueError(f"{where}: a subject swap needs subject_body and humans[0] (the partner's body)")
-      joints, partner = np.asarray(sample.partner_joints, np.float64), joints
+      joints = np.asarray(sample.partner_joints, np.float64)
       humans = [Entity(np.asarray(sample.subject_body), None, "partner")] + humans[1:]
-      del partner
   theta = float(rng.uniform(0.0, 2.0 * np.pi)) if (train and config.yaw_augment) else 0.0
   R = yaw_matrix(theta)
   rot = (lambda p: np.asarray(p, np.float64) @ R.T) if theta else (lambda p: np.asarray(p, np.float64))

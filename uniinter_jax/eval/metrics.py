@@ -101,7 +101,7 @@ def floor_height(joints) -> float:
   peers' loop). 0 when no toe is static.
   """
   j = _joints("joints", joints, min_frames=2)
-  heights, static = [], []
+  heights = []
   for toe in sk.TOES:
     p = j[:, toe]
     speed = np.linalg.norm(p[1:] - p[:-1], axis=1)
