@@ -199,3 +199,44 @@ def test_conv3d_matmul_blocked_weight_gradient(monkeypatch):
   ours = lambda a, b: jnp.sum(jnp.sin(conv3d_matmul(a, b)))  # noqa: E731
   for g_ref, g in zip(jax.grad(ref, (0, 1))(x, w), jax.grad(ours, (0, 1))(x, w)):
     np.testing.assert_allclose(g, g_ref, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(g_ref))))
+
+
+@pytest.mark.parametrize("variant", ["paper", "official"])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_fused_terms_gradients_wrt_logits_and_factors(x64, variant, channels_last):
+  """The hand-written backward of the softmax reductions, both layouts and variants."""
+  grid = Grid.like_paper(4)
+  joints, logits, mask = _case(grid, b=1, t=2, k=2)
+  factors = tuple(f.astype(jnp.float64) for f in heatmap.gaussian_factors(joints, grid, 1.0))
+  x = logits.astype(jnp.float64)
+  x = fold_motion(x) if channels_last else x
+
+  def f(x, fx, fy, fz):
+    rec, pj = losses.fused_heatmap_terms(x, (fx, fy, fz), grid, mask=mask, variant=variant,
+                                         channels_last=channels_last)
+    return 1e3 * jnp.sum(rec) + 0.1 * jnp.sum(pj ** 2)
+
+  check_grads(f, (x,) + factors, order=1, modes=("rev",))
+
+
+def test_fused_x_t_equals_q_sample_of_the_rbg_draws(tiny_step_inputs):
+  """x_t built block by block in the fused step = q_sample of the same noise drawn whole."""
+  from uniinter_jax import diffusion
+  from uniinter_jax.train import step
+  setup, batch, _ = tiny_step_inputs
+  cfg, grid = setup.model, setup.grid
+  joints = jnp.asarray(batch["joints"], jnp.float32)[:, :cfg.num_frames]
+  factors = heatmap.gaussian_factors(joints, grid, setup.sigma)
+  key, ids = jax.random.key(7), jnp.arange(2, dtype=jnp.int32)
+  n = setup.schedule.num_steps
+  t, key_data, _, _ = step._scalar_draws(key, ids, n, None, True)
+  x_t = jax.jit(lambda f, t, kd: step._fused_x_t(setup.schedule, f, t, kd, setup.target_scale))(factors, t, key_data)
+  folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
+  t2, noise, _, _ = step._per_sample_draws(key, ids, folded, n, rbg_noise=True)
+  x0 = diffusion.heatmap_to_diffusion(heatmap.outer3_folded(*factors), setup.target_scale)
+  np.testing.assert_array_equal(t, t2)
+  np.testing.assert_allclose(x_t, diffusion.q_sample(setup.schedule, x0, t2, noise), rtol=1e-5, atol=1e-5)
+  assert step._num_blocks(cfg.grid_shape[0]) > 1  # the blocked path is what ran
+  half = cfg.grid_shape[0] // step._num_blocks(cfg.grid_shape[0])
+  assert not np.allclose(noise[:, :half], noise[:, half:2 * half])  # blocks draw different noise
+  assert abs(float(jnp.mean(noise))) < 0.01 and abs(float(jnp.std(noise)) - 1.0) < 0.01

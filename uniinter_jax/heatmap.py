@@ -90,9 +90,16 @@ def outer3_folded(fx: jax.Array, fy: jax.Array, fz: jax.Array) -> jax.Array:
   fx f32[B, T, K, X], fy [B, T, K, Y], fz [B, T, K, Z] -> f32[B, X, Y, Z, T * K] with
   channel t * K + k (`models.unet.fold_motion(outer3(fx, fy, fz))`, without a transpose).
   """
+  gx, gy, gz = folded_factors(fx, fy, fz)
+  return gx * gy * gz
+
+
+def folded_factors(fx: jax.Array, fy: jax.Array, fz: jax.Array):
+  """The factors of `outer3_folded` as broadcastable arrays: (f32[B, X, 1, 1, T*K],
+  [B, 1, Y, 1, T*K], [B, 1, 1, Z, T*K]), whose product is the dense folded volume."""
   b, t, k = fx.shape[:3]
   gx, gy, gz = (f.reshape(b, t * k, f.shape[-1]).swapaxes(1, 2) for f in (fx, fy, fz))
-  return gx[:, :, None, None, :] * gy[:, None, :, None, :] * gz[:, None, None, :, :]
+  return gx[:, :, None, None, :], gy[:, None, :, None, :], gz[:, None, None, :, :]
 
 
 def gaussian_heatmap(joints: jax.Array, grid: Grid, sigma=3.0, *, eps: float = 0.0) -> jax.Array:

@@ -22,6 +22,7 @@ so a batched call divides by the batch's total mask sum.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -274,24 +275,14 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
     if f.shape != (b, t, k, n):
       raise ValueError(f"factors: expected {name} of shape {(b, t, k, n)}, got {f.shape}")
   m = None if mask is None else _mask_for(mask, (b, t, k)).astype(dtype)
-  if channels_last:  # logits [B, X, Y, Z, C]; factors as [B, n, C]
+  if channels_last:  # logits [B, X, Y, Z, C]
     vox = (1, 2, 3)
-    target = heatmap.outer3_folded(fx, fy, fz)
-    marg_axes, marg_axis = ((2, 3), (1, 3), (1, 2)), 1
+    gx, gy, gz = heatmap.folded_factors(fx, fy, fz)
   else:  # logits [B, T, K, X, Y, Z]
     vox = (3, 4, 5)
-    target = fx[..., :, None, None] * fy[..., None, :, None] * fz[..., None, None, :]
-    marg_axes, marg_axis = ((4, 5), (3, 5), (3, 4)), -1
-  p = jnp.exp(logits - jax.nn.logsumexp(logits, axis=vox, keepdims=True))
-  diff = p - target
-  sq = jnp.sum(diff * diff, axis=vox)  # [B, C] or [B, T, K]
-  coords = []
-  for axes, n in zip(marg_axes, sizes):
-    marg = jnp.sum(p, axis=axes)
-    idx = jnp.arange(n, dtype=dtype)
-    idx = idx[None, :, None] if channels_last else idx
-    coords.append(jnp.sum(marg * idx, axis=marg_axis) / jnp.sum(marg, axis=marg_axis))
-  voxel = jnp.stack(coords, axis=-1).reshape(b, t, k, 3)
+    gx, gy, gz = fx[..., :, None, None], fy[..., None, :, None], fz[..., None, None, :]
+  sq, ab, coords = _softmax_terms(logits, gx, gy, gz, vox, variant == "official")
+  voxel = jnp.stack([c.reshape(b, t, k) for c in coords], axis=-1)
   sq = sq.reshape(b, t, k)
   volume = float(sizes[0] * sizes[1] * sizes[2])
   if variant == "paper":
@@ -301,12 +292,67 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
     else:
       rec = jnp.sum(per_tk * m, axis=(1, 2)) / jnp.maximum(jnp.sum(m, axis=(1, 2)), 1.0)
   else:
-    ab = jnp.sum(jnp.abs(diff), axis=vox).reshape(b, t, k)
-    per_tk = sq + ab
+    per_tk = sq + ab.reshape(b, t, k)
     if m is not None:
       per_tk = per_tk * m
     rec = jnp.sum(per_tk, axis=(1, 2)) / (t * k * volume)
   return rec, grid.voxel_to_world(voxel)
+
+
+def _unbroadcast(v: jax.Array, shape) -> jax.Array:
+  """Sum v over the axes where `shape` is 1 (v's broadcast of an array of that shape)."""
+  axes = tuple(i for i, (n, m) in enumerate(zip(shape, v.shape)) if n == 1 and m != 1)
+  return jnp.sum(v, axis=axes, keepdims=True) if axes else v
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
+def _softmax_terms(logits, gx, gy, gz, vox, official):
+  """Voxel-softmax reductions against the target gx * gy * gz (broadcast, never stored).
+
+  p = softmax of logits over the `vox` axes; T = gx * gy * gz. Returns, with the vox axes
+  kept as size 1: (sum (p - T)^2, sum |p - T| (official; else zeros), (c_0, c_1, c_2)) with
+  c_a = sum(p * index along vox[a]) / sum(p), the soft-argmax in voxel units.
+
+  Its backward pass recomputes p from the logits and the log-sum-exp (the only residuals of
+  the logits' size are the logits themselves), and forms dlogits in two fused passes: the
+  reduction sum(p * dp) and p * (dp - sum(p * dp)).
+  """
+  return _softmax_terms_fwd(logits, gx, gy, gz, vox, official)[0]
+
+
+def _vox_index(logits, vox, a):
+  return jax.lax.broadcasted_iota(logits.dtype, tuple(n if i == vox[a] else 1 for i, n in enumerate(logits.shape)),
+                                  vox[a])
+
+
+def _softmax_terms_fwd(logits, gx, gy, gz, vox, official):
+  lse = jax.nn.logsumexp(logits, axis=vox, keepdims=True)
+  p = jnp.exp(logits - lse)
+  diff = p - gx * gy * gz
+  sq = jnp.sum(diff * diff, axis=vox, keepdims=True)
+  ab = jnp.sum(jnp.abs(diff), axis=vox, keepdims=True) if official else jnp.zeros_like(sq)
+  total = jnp.sum(p, axis=vox, keepdims=True)
+  coords = tuple(jnp.sum(p * _vox_index(logits, vox, a), axis=vox, keepdims=True) / total for a in range(3))
+  return (sq, ab, coords), (logits, lse, gx, gy, gz, total, coords)
+
+
+def _softmax_terms_bwd(vox, official, res, cts):
+  logits, lse, gx, gy, gz, total, coords = res
+  g_sq, g_ab, g_coords = cts
+  p = jnp.exp(logits - lse)
+  diff = p - gx * gy * gz
+  d_rec = 2.0 * diff * g_sq
+  if official:
+    d_rec = d_rec + jnp.sign(diff) * g_ab
+  dp = d_rec
+  for a in range(3):
+    dp = dp + g_coords[a] * (_vox_index(logits, vox, a) - coords[a]) / total
+  dlogits = p * (dp - jnp.sum(p * dp, axis=vox, keepdims=True))
+  return (dlogits, _unbroadcast(-d_rec * gy * gz, gx.shape), _unbroadcast(-d_rec * gx * gz, gy.shape),
+          _unbroadcast(-d_rec * gx * gy, gz.shape))
+
+
+_softmax_terms.defvjp(_softmax_terms_fwd, _softmax_terms_bwd)
 
 
 # -- total ---------------------------------------------------------------------------

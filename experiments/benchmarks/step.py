@@ -15,7 +15,8 @@ jits it with the state donated, and reports
 Variants:
   faithful   the defaults: float32, attention 'auto' (full N x N), XLA convolutions, dense
              targets and softmax volumes in the loss, no remat.
-  optimised  conv_impl='matmul', attention_impl='chunked', LossConfig(fused=True), and the
+  optimised  conv_impl='matmul', attention_impl='chunked' (128-query blocks),
+             LossConfig(fused=True), and the
              gradient taken one sample at a time (`train_step(..., num_microbatches=batch)`;
              --microbatches to change; + --opt-remat for remat, off by default), run with
              XLA_FLAGS=--xla_cpu_enable_concurrency_optimized_scheduler=false (--no-xla-flags).
@@ -43,6 +44,9 @@ OFFICIAL_PEAK_BYTES = 15.1e9
 # XLA's memory-minimising scheduler instead of the concurrency-optimised one (~6 % less
 # temporary memory for the optimised step, same speed within noise on 2 cores).
 OPTIMISED_XLA_FLAGS = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+# Query block of the chunked attention: a [128, 13,824] f32 score block (7 MB) stays in this
+# CPU's 32 MB L3; 1024 (28 MB blocks) made one 24^3 attention's forward + backward 2.4x slower.
+OPTIMISED_CHUNK = 128
 OFFICIAL_PHASES = {"targets": 8.3, "noising": 3.7, "forward": 16.2, "losses": 8.0, "backward": 15.1, "adam": 0.06}
 
 
@@ -54,7 +58,8 @@ def build(variant: str, batch: int, remat: bool = False):
   config = base.get_config("unified", "paper")
   overrides = {}
   if variant == "optimised":
-    overrides = dict(conv_impl="matmul", attention_impl="chunked", remat=remat)
+    overrides = dict(conv_impl="matmul", attention_impl="chunked", attention_chunk_size=OPTIMISED_CHUNK,
+                     remat=remat)
   elif variant != "faithful":
     raise ValueError(f"variant: expected 'faithful' or 'optimised', got {variant!r}")
   model = get_preset("paper_w16", **overrides)

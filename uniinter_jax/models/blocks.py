@@ -1,7 +1,8 @@
 """U-Net building blocks (channels-last volumes [B, X, Y, Z, C]), as the official UNet4D.
 
   ResBlock      GN - Conv3 - SiLU - FiLM(emb) - FiLM(cond, spatial) - GN - Conv3 - SiLU
-                + shortcut (1x1 projection when the width changes).
+                + shortcut (1x1 projection when the width changes). With conv_impl='matmul'
+                each GN is applied by the conv that follows it (`Conv3d(x, norm=...)`).
   AttentionBlock  x + Proj(MHA(GN(x))): full self-attention over the X*Y*Z voxels, no
                 positional encoding, scale 1/sqrt(head_dim).
   Downsample    3^3 conv, stride 2, padding 1.
@@ -49,8 +50,7 @@ class ResBlock(nn.Module):
   @nn.compact
   def __call__(self, x: jax.Array, emb: jax.Array, cond: jax.Array | None) -> jax.Array:
     c = self.features
-    h = GroupNorm(self.num_groups, self.norm_eps, self.dtype, name="norm1")(x)
-    h = nn.silu(Conv3d(c, 3, dtype=self.dtype, impl=self.conv_impl, name="conv1")(h))
+    h = self._norm_conv(x, "norm1", "conv1")
     scale, shift = jnp.split(Dense(2 * c, dtype=self.dtype, name="time_film")(emb), 2, axis=-1)
     h = h * (1 + scale[:, None, None, None, :]) + shift[:, None, None, None, :]
     if cond is not None:
@@ -60,10 +60,19 @@ class ResBlock(nn.Module):
       h = h * (1 + cscale) + cshift
     if self.dropout > 0:
       h = nn.Dropout(self.dropout, deterministic=self.deterministic)(h)
-    h = GroupNorm(self.num_groups, self.norm_eps, self.dtype, name="norm2")(h)
-    h = nn.silu(Conv3d(c, 3, dtype=self.dtype, impl=self.conv_impl, name="conv2")(h))
+    h = self._norm_conv(h, "norm2", "conv2")
     skip = x.astype(self.dtype) if x.shape[-1] == c else Dense(c, dtype=self.dtype, name="shortcut")(x)
     return h + skip
+
+  def _norm_conv(self, x: jax.Array, norm_name: str, conv_name: str) -> jax.Array:
+    """SiLU(Conv3(GN(x))). With conv_impl='matmul' the conv applies the GroupNorm itself
+    (folded into its matrix product where it can, see `layers.conv3d_matmul`); same
+    parameters either way."""
+    conv = Conv3d(self.features, 3, dtype=self.dtype, impl=self.conv_impl, name=conv_name)
+    norm = GroupNorm(self.num_groups, self.norm_eps, self.dtype, name=norm_name)
+    if self.conv_impl == "matmul":
+      return nn.silu(conv(x, norm=norm(x, affine_only=True)))
+    return nn.silu(conv(norm(x)))
 
 
 class AttentionBlock(nn.Module):

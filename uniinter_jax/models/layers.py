@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import flax.linen as nn
 import jax
@@ -50,6 +50,13 @@ class Conv3d(nn.Module):
   impl: 'xla' (default, `lax.conv_general_dilated`) or 'matmul' (`conv3d_matmul`: the same
   convolution as one large matrix product, much faster on XLA's CPU backend). Both hold the
   same parameters ('conv/kernel' [k, k, k, C_in, C_out], 'conv/bias' [C_out]).
+
+  Call args:
+    x: [B, X, Y, Z, C_in].
+    norm: optional `GroupNormAffine` of a GroupNorm to apply to x first (conv(GN(x))), e.g.
+      from `GroupNorm(...)(x, affine_only=True)`. With impl='matmul' and a shift-sum conv the
+      normalisation is folded into the matrix product (`group_norm_dot`) and the normalised
+      volume never exists; otherwise GN(x) is computed as `GroupNorm` would.
   """
   features: int
   kernel: int = 3
@@ -58,16 +65,18 @@ class Conv3d(nn.Module):
   impl: str = "xla"
 
   @nn.compact
-  def __call__(self, x: jax.Array) -> jax.Array:
+  def __call__(self, x: jax.Array, norm: GroupNormAffine | None = None) -> jax.Array:
     pad = self.kernel // 2
     fan_in = x.shape[-1] * self.kernel ** 3
+    if norm is not None and self.impl != "matmul":
+      x = group_norm(x, norm).astype(self.dtype)
     if self.impl == "xla":
       return nn.Conv(self.features, (self.kernel,) * 3, strides=(self.stride,) * 3,
                      padding=((pad, pad),) * 3, dtype=self.dtype, param_dtype=jnp.float32,
                      kernel_init=torch_kernel_init, bias_init=torch_bias_init(fan_in),
                      name="conv")(x)
     if self.impl == "matmul":
-      return _MatmulConv(self.features, self.kernel, self.stride, self.dtype, name="conv")(x)
+      return _MatmulConv(self.features, self.kernel, self.stride, self.dtype, name="conv")(x, norm)
     raise ValueError(f"Conv3d: impl must be one of {CONV_IMPLS}, got {self.impl!r}")
 
 
@@ -82,15 +91,16 @@ class _MatmulConv(nn.Module):
   dtype: Any
 
   @nn.compact
-  def __call__(self, x: jax.Array) -> jax.Array:
+  def __call__(self, x: jax.Array, norm: GroupNormAffine | None = None) -> jax.Array:
     k, c_in = self.kernel, x.shape[-1]
     w = self.param("kernel", torch_kernel_init, (k, k, k, c_in, self.features), jnp.float32)
     b = self.param("bias", torch_bias_init(c_in * k ** 3), (self.features,), jnp.float32)
-    y = conv3d_matmul(x.astype(self.dtype), w.astype(self.dtype), self.stride)
+    y = conv3d_matmul(x.astype(self.dtype), w.astype(self.dtype), self.stride, norm=norm)
     return y + b.astype(self.dtype)
 
 
-def conv3d_matmul(x: jax.Array, w: jax.Array, stride: int = 1) -> jax.Array:
+def conv3d_matmul(x: jax.Array, w: jax.Array, stride: int = 1,
+                  norm: GroupNormAffine | None = None) -> jax.Array:
   """3-D convolution (padding kernel // 2 per side, no bias) as one matrix product.
 
   Two equivalent formulations; the one with the smaller intermediate is used:
@@ -101,11 +111,18 @@ def conv3d_matmul(x: jax.Array, w: jax.Array, stride: int = 1) -> jax.Array:
                 product.
   Both are dense matmuls plus fused pads / slices (the gather and scatter have hand-written
   transposes), so forward and backward run as GEMMs instead of XLA CPU's direct convolution.
+  Neither keeps its k^3-wide intermediate for the backward pass: the im2col columns are
+  rebuilt slab by slab for the weight gradient (`_im2col_dot`), and the shift-sum is summed
+  in a loop whose output is stored (`_shift_sum`), so only x (and the output) stay alive.
 
   Args:
     x: [B, X, Y, Z, C_in].
     w: [k, k, k, C_in, C_out], k odd.
     stride: 1 or more (same on every axis).
+    norm: optional GroupNormAffine: convolve GN(x) instead of x. In the shift-sum form GN is
+      folded into the product (`group_norm_dot`: x @ (a * w) + c @ w with GN's per-sample,
+      per-channel scale a and offset c), so neither GN(x) nor, in the backward pass, the
+      gradient of GN(x) is materialised; in the im2col form GN(x) is computed first.
   Returns:
     [B, X', Y', Z', C_out], X' = (X - 1) // stride + 1, in the dtype of x.
   """
@@ -120,13 +137,20 @@ def conv3d_matmul(x: jax.Array, w: jax.Array, stride: int = 1) -> jax.Array:
   out_shape = tuple((n + 2 * pad - k) // stride + 1 for n in spatial)
   geometry = (k, stride, spatial, out_shape)
   if c_in * math.prod(out_shape) <= c_out * math.prod(spatial):
-    return _dot(_im2col(x, geometry), w.reshape(k ** 3 * c_in, c_out))
+    if norm is not None:
+      x = group_norm(x, norm).astype(x.dtype)
+    return _im2col_dot(x, w.reshape(k ** 3 * c_in, c_out), geometry)
   w_all = jnp.transpose(w.reshape(k ** 3, c_in, c_out), (1, 0, 2)).reshape(c_in, k ** 3 * c_out)
-  y = _dot(x, w_all).reshape(x.shape[:4] + (k ** 3, c_out))
+  if norm is not None:
+    y = group_norm_dot(x, norm, w_all)
+  else:
+    y = _dot(x, w_all)
+  y = y.reshape(x.shape[:4] + (k ** 3, c_out))
   return _shift_sum(y, geometry)
 
 
 _WEIGHT_GRAD_ROWS = 16384
+_SMALL_COLUMNS_BYTES = 16 * 2 ** 20
 
 
 @jax.custom_vjp
@@ -147,20 +171,25 @@ def _dot_fwd(x, w):
 def _dot_bwd(res, g):
   x, w = res
   dx = jnp.dot(g, w.T)
-  x2, g2 = x.reshape(-1, x.shape[-1]), g.reshape(-1, g.shape[-1])
+  dw = _rows_t_dot(x.reshape(-1, x.shape[-1]), g.reshape(-1, g.shape[-1]))
+  return dx, dw.astype(w.dtype)
+
+
+def _rows_t_dot(x2: jax.Array, g2: jax.Array, dtype=None) -> jax.Array:
+  """x2^T g2 for x2 [R, K], g2 [R, N], summed over blocks of rows (see `_dot`); -> [K, N]."""
+  dtype = dtype or jnp.promote_types(x2.dtype, g2.dtype)
   rows = x2.shape[0]
   block = max(d for d in range(1, min(rows, _WEIGHT_GRAD_ROWS) + 1) if rows % d == 0)
   if block == rows or block < 256:
-    return dx, jnp.dot(x2.T, g2)
+    return jnp.dot(x2.T, g2, preferred_element_type=dtype)
 
   def body(acc, i):
     xb = jax.lax.dynamic_slice_in_dim(x2, i * block, block)
     gb = jax.lax.dynamic_slice_in_dim(g2, i * block, block)
-    return acc + jnp.dot(xb.T, gb), None
+    return acc + jnp.dot(xb.T, gb, preferred_element_type=dtype), None
 
-  dw, _ = jax.lax.scan(body, jnp.zeros(w.shape, jnp.promote_types(x.dtype, g.dtype)),
-                       jnp.arange(rows // block))
-  return dx, dw.astype(w.dtype)
+  out, _ = jax.lax.scan(body, jnp.zeros((x2.shape[1], g2.shape[1]), dtype), jnp.arange(rows // block))
+  return out
 
 
 _dot.defvjp(_dot_fwd, _dot_bwd)
@@ -216,11 +245,107 @@ def _im2col_bwd(geometry, _, g):
 _im2col.defvjp(_im2col_fwd, _im2col_bwd)
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _im2col_dot(x: jax.Array, w: jax.Array, geometry) -> jax.Array:
+  """`_im2col(x) @ w` (x [B, X, Y, Z, C], w [k^3 C, D]) whose backward pass rebuilds the columns.
+
+  Only x (k^3 times smaller than the columns) is kept for the backward pass; the weight
+  gradient cols^T g is summed over slabs of output planes, each slab's columns rebuilt from
+  x inside a lax.scan (`_im2col_t_dot`), so the full column matrix exists only transiently
+  in the forward pass.
+  """
+  return jnp.dot(_im2col(x, geometry), w)
+
+
+def _im2col_dot_fwd(x, w, geometry):
+  return _im2col_dot(x, w, geometry), (x, w)
+
+
+def _im2col_dot_bwd(geometry, res, g):
+  x, w = res
+  dx = _im2col_bwd(geometry, None, jnp.dot(g, w.T))[0]
+  return dx, _im2col_t_dot(x, g, geometry).astype(w.dtype)
+
+
+_im2col_dot.defvjp(_im2col_dot_fwd, _im2col_dot_bwd)
+
+
+def _im2col_t_dot(x: jax.Array, g: jax.Array, geometry) -> jax.Array:
+  """_im2col(x)^T g, [k^3 C, D], for g [B, X', Y', Z', D], summed over slabs of output planes.
+
+  A slab is the largest proper divisor of X' whose B * planes * Y' * Z' rows stay within
+  `_WEIGHT_GRAD_ROWS`; its columns come from the slab's (padded) input planes. Columns of
+  at most `_SMALL_COLUMNS_BYTES` are rebuilt whole (XLA then shares them with the forward's).
+  """
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  b, c = x.shape[0], x.shape[-1]
+  plane = b * out_shape[1] * out_shape[2]
+  planes = max(d for d in range(1, out_shape[0] + 1)
+               if out_shape[0] % d == 0 and (d == 1 or (d * plane <= _WEIGHT_GRAD_ROWS and d < out_shape[0])))
+  acc_dtype = jnp.promote_types(x.dtype, g.dtype)
+  if out_shape[0] == 1 or plane * out_shape[0] * k ** 3 * c * x.dtype.itemsize <= _SMALL_COLUMNS_BYTES:
+    cols = _im2col(x, geometry)
+    return jnp.dot(cols.reshape(-1, cols.shape[-1]).T, g.reshape(-1, g.shape[-1]), preferred_element_type=acc_dtype)
+  xp = jax.lax.pad(x, jnp.zeros((), x.dtype), ((0, 0, 0), (pad, pad, 0)) + ((0, 0, 0),) * 3)  # X only
+  span = stride * (planes - 1) + k
+  slab_out = (planes,) + tuple(out_shape[1:])
+
+  def body(acc, i):
+    # the padded input planes that output planes [i * planes, (i + 1) * planes) read
+    xs = jax.lax.dynamic_slice_in_dim(xp, i * planes * stride, span, axis=1)
+    cols = _slab_columns(xs, k, stride, slab_out)
+    gs = jax.lax.dynamic_slice_in_dim(g, i * planes, planes, axis=1)
+    return acc + jnp.dot(cols.reshape(-1, cols.shape[-1]).T, gs.reshape(-1, gs.shape[-1]),
+                         preferred_element_type=acc_dtype), None
+
+  acc, _ = jax.lax.scan(body, jnp.zeros((k ** 3 * c, g.shape[-1]), acc_dtype),
+                        jnp.arange(out_shape[0] // planes))
+  return acc
+
+
+def _slab_columns(xs: jax.Array, k: int, stride: int, out_shape) -> jax.Array:
+  """Columns [B, *out_shape, k^3 C] (tap-major) of a slab xs [B, span, Y, Z, C] already padded
+  along X (span = stride (out_shape[0] - 1) + k); Y and Z are padded here."""
+  pad = k // 2
+  zero = jnp.zeros((), xs.dtype)
+  xp = jax.lax.pad(xs, zero, ((0, 0, 0), (0, 0, 0)) + ((pad, pad, 0),) * 2 + ((0, 0, 0),))
+  parts = []
+  for tap in _taps(k):
+    start = (0,) + tuple(tap) + (0,)
+    limit = (xs.shape[0],) + tuple(o + stride * (n - 1) + 1 for o, n in zip(tap, out_shape)) + (xs.shape[-1],)
+    parts.append(jax.lax.slice(xp, start, limit, (1,) + (stride,) * 3 + (1,)))
+  return jnp.concatenate(parts, axis=-1)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
 def _shift_sum(y: jax.Array, geometry) -> jax.Array:
-  """[B, X, Y, Z, k^3, C] -> [B, X', Y', Z', C]: sum over taps of tap's window of y[..., tap, :]."""
-  parts = [_window(y[..., index, :], tap, geometry) for index, tap in enumerate(_taps(geometry[0]))]
-  return functools.reduce(jnp.add, parts)
+  """[B, X, Y, Z, k^3, C] -> [B, X', Y', Z', C]: sum over taps of tap's window of y[..., tap, :].
+
+  Summed in a lax.fori_loop over the k offsets along X (k^2 taps per iteration), so the sum
+  is stored: as one fusion, XLA's CPU backend would fold the k^3 slices into every consumer
+  and keep all of y (k^3 times the output) alive until the backward pass.
+  """
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  zero = jnp.zeros((), y.dtype)
+  yp = jax.lax.pad(y, zero, ((0, 0, 0),) + ((pad, pad, 0),) * 3 + ((0, 0, 0),) * 2)
+  span = stride * (out_shape[0] - 1) + 1
+  out = jnp.zeros((y.shape[0],) + tuple(out_shape) + (y.shape[-1],), y.dtype)
+
+  def body(i, acc):
+    slab = jax.lax.dynamic_slice_in_dim(yp, i, span, axis=1)
+    slab = jax.lax.dynamic_slice_in_dim(slab, i * k * k, k * k, axis=4)
+    for j in range(k):
+      for l in range(k):
+        part = jax.lax.slice(slab, (0, 0, j, l, j * k + l, 0),
+                             (slab.shape[0], span, j + stride * (out_shape[1] - 1) + 1,
+                              l + stride * (out_shape[2] - 1) + 1, j * k + l + 1, slab.shape[-1]),
+                             (1, stride, stride, stride, 1, 1))
+        acc = acc + part[:, :, :, :, 0, :]
+    return acc
+
+  return jax.lax.fori_loop(0, k, body, out)
 
 
 def _shift_sum_fwd(y, geometry):
@@ -234,21 +359,162 @@ def _shift_sum_bwd(geometry, _, g):
 _shift_sum.defvjp(_shift_sum_fwd, _shift_sum_bwd)
 
 
+class GroupNormAffine(NamedTuple):
+  """A GroupNorm's parameters and settings, for `group_norm` / `conv3d_matmul(norm=...)`.
+
+  scale, bias: f32[C]; num_groups: G (C % G == 0); eps: added to the variance.
+  """
+  scale: jax.Array
+  bias: jax.Array
+  num_groups: int
+  eps: float
+
+
+class _GroupNormParams(nn.Module):
+  """The 'scale' and 'bias' parameters of `nn.GroupNorm` (same names, shapes, init)."""
+  features: int
+
+  @nn.compact
+  def __call__(self):
+    return (self.param("scale", nn.initializers.ones, (self.features,), jnp.float32),
+            self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32))
+
+
 class GroupNorm(nn.Module):
   """GroupNorm computed in float32 whatever the input dtype; returns `dtype`.
 
   x: [B, ..., C] with C divisible by num_groups. Statistics over (spatial..., C / groups).
+  With `affine_only=True` nothing is computed: the call returns the layer's GroupNormAffine
+  (same parameters, 'norm/scale' and 'norm/bias'), for a following op that applies it itself
+  (`Conv3d(...)(x, norm=...)`).
   """
   num_groups: int = 8
   epsilon: float = 1e-5
   dtype: Any = jnp.float32
 
   @nn.compact
-  def __call__(self, x: jax.Array) -> jax.Array:
+  def __call__(self, x: jax.Array, affine_only: bool = False):
+    if affine_only:
+      _check_groups("GroupNorm", x, self.num_groups)
+      scale, bias = _GroupNormParams(x.shape[-1], name="norm")()
+      return GroupNormAffine(scale, bias, self.num_groups, self.epsilon)
     y = nn.GroupNorm(num_groups=self.num_groups, epsilon=self.epsilon, dtype=jnp.float32,
                      param_dtype=jnp.float32, use_fast_variance=False,
                      name="norm")(x.astype(jnp.float32))
     return y.astype(self.dtype)
+
+
+def _check_groups(name: str, x: jax.Array, num_groups: int) -> None:
+  if x.ndim < 2 or num_groups < 1 or x.shape[-1] % num_groups:
+    raise ValueError(f"{name}: expected x [B, ..., C] with C divisible by num_groups = {num_groups}, "
+                     f"got shape {x.shape}")
+
+
+def _group_stats(x: jax.Array, num_groups: int, eps: float):
+  """Per-sample, per-group mean and 1 / sqrt(var + eps) of x [B, ..., C], float32 [B, G] each.
+
+  Two-pass variance (mean of squared deviations), as `nn.GroupNorm(use_fast_variance=False)`.
+  """
+  b, c = x.shape[0], x.shape[-1]
+  xg = x.astype(_stat_dtype(x)).reshape(b, -1, num_groups, c // num_groups)
+  mean = jnp.mean(xg, axis=(1, 3))
+  var = jnp.mean(jnp.square(xg - mean[:, None, :, None]), axis=(1, 3))
+  return mean, jax.lax.rsqrt(var + eps)
+
+
+def _stat_dtype(x: jax.Array):
+  """float32, or float64 for float64 inputs."""
+  return jnp.promote_types(x.dtype, jnp.float32)
+
+
+def _per_channel(v: jax.Array, c: int) -> jax.Array:
+  """[B, G] -> [B, C]: each group's value repeated over its C / G channels."""
+  return jnp.repeat(v, c // v.shape[-1], axis=-1)
+
+
+def group_norm(x: jax.Array, norm: GroupNormAffine) -> jax.Array:
+  """GroupNorm of x [B, ..., C] with `norm`'s parameters, float32 [B, ..., C] (as `GroupNorm`)."""
+  _check_groups("group_norm", x, norm.num_groups)
+  b, c = x.shape[0], x.shape[-1]
+  mean, rstd = _group_stats(x, norm.num_groups, norm.eps)
+  bshape = (b,) + (1,) * (x.ndim - 2) + (c,)
+  mul = _per_channel(rstd, c).reshape(bshape) * norm.scale
+  return (x.astype(mean.dtype) - _per_channel(mean, c).reshape(bshape)) * mul + norm.bias
+
+
+def group_norm_dot(x: jax.Array, norm: GroupNormAffine, w: jax.Array) -> jax.Array:
+  """GN(x) @ w without materialising GN(x), nor its gradient when x needs none.
+
+  GroupNorm is, per sample b and channel i, the affine map a_bi x + c_bi (a = scale / std of
+  i's group, c = bias - mean a), so GN(x) @ w = x @ (a_b * w) + c_b @ w: one batched matrix
+  product with per-sample rescaled weights. The backward pass needs only M_b = x_b^T dY_b
+  (summed over row blocks, as `_dot`) and s_b = sum of dY_b's rows:
+    dw = sum_b a_b * M_b + c_b s_b^T,   da_b = sum_j w * M_b,   dc_b = w s_b,
+  from which dscale and dbias follow; dx (the full GroupNorm backward of dY w^T) is computed
+  only if x is differentiated (XLA drops it otherwise). The statistics are float32 whatever the
+  dtype. Rounding differs from GN-then-product by about eps32 * |mean| / std of a group.
+
+  Args:
+    x: [B, ..., C] (float32 or bfloat16: the product's dtype).
+    norm: GroupNormAffine with C channels.
+    w: [C, D].
+  Returns:
+    [B, ..., D] in x.dtype.
+  """
+  _check_groups("group_norm_dot", x, norm.num_groups)
+  if w.ndim != 2 or w.shape[0] != x.shape[-1] or norm.scale.shape != (x.shape[-1],):
+    raise ValueError(f"group_norm_dot: expected x [B, ..., C], w [C, D], scale [C], got x {x.shape}, "
+                     f"w {w.shape}, scale {norm.scale.shape}")
+  return _gn_dot(x, norm.scale, norm.bias, w, norm.num_groups, float(norm.eps))
+
+
+def _gn_fold(scale, bias, mean, rstd, c):
+  a = _per_channel(rstd, c) * scale
+  return a, bias - _per_channel(mean, c) * a
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
+def _gn_dot(x, scale, bias, w, num_groups, eps):
+  return _gn_dot_fwd(x, scale, bias, w, num_groups, eps)[0]
+
+
+def _gn_dot_fwd(x, scale, bias, w, num_groups, eps):
+  b, c, d = x.shape[0], x.shape[-1], w.shape[1]
+  mean, rstd = _group_stats(x, num_groups, eps)
+  a, off = _gn_fold(scale, bias, mean, rstd, c)
+  w32 = w.astype(mean.dtype)
+  wa = (a[:, :, None] * w32[None]).astype(w.dtype)
+  y = jnp.einsum("bnc,bcd->bnd", x.reshape(b, -1, c), wa)
+  y = y + jnp.dot(off, w32).astype(y.dtype)[:, None, :]
+  return y.reshape(x.shape[:-1] + (d,)), (x, scale, bias, w, mean, rstd)
+
+
+def _gn_dot_bwd(num_groups, eps, res, g):
+  x, scale, bias, w, mean, rstd = res
+  b, c, d = x.shape[0], x.shape[-1], w.shape[1]
+  x2, g2 = x.reshape(b, -1, c), g.reshape(b, -1, d)
+  f32 = mean.dtype
+  m = jax.vmap(lambda xb, gb: _rows_t_dot(xb, gb, f32))(x2, g2)          # [B, C, D]
+  s = jnp.sum(g2.astype(f32), axis=1)                                    # [B, D]
+  a, off = _gn_fold(scale, bias, mean, rstd, c)
+  w32 = w.astype(f32)
+  dw = jnp.sum(a[:, :, None] * m + off[:, :, None] * s[:, None, :], axis=0)
+  da = jnp.sum(w32[None] * m, axis=-1)                                   # [B, C]
+  doff = jnp.dot(s, w32.T)                                               # [B, C]
+  mean_c, rstd_c = _per_channel(mean, c), _per_channel(rstd, c)
+  dscale = jnp.sum(da * rstd_c - doff * mean_c * rstd_c, axis=0)
+  dbias = jnp.sum(doff, axis=0)
+  # dx: GroupNorm's backward of dh = dY w^T (dead code unless x is differentiated).
+  dh = jnp.einsum("bnd,cd->bnc", g2, w).astype(f32) * scale
+  xhat = (x2.astype(f32) - mean_c[:, None]) * rstd_c[:, None]
+  grouped = (b, -1, num_groups, c // num_groups)
+  m1 = jnp.mean(dh.reshape(grouped), axis=(1, 3))
+  m2 = jnp.mean((dh * xhat).reshape(grouped), axis=(1, 3))
+  dx = rstd_c[:, None] * (dh - _per_channel(m1, c)[:, None] - xhat * _per_channel(m2, c)[:, None])
+  return dx.reshape(x.shape).astype(x.dtype), dscale, dbias, dw.astype(w.dtype)
+
+
+_gn_dot.defvjp(_gn_dot_fwd, _gn_dot_bwd)
 
 
 def upsample_nearest(x: jax.Array, factor: int = 2) -> jax.Array:

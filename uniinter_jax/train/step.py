@@ -43,6 +43,17 @@ def _sample_ids(batch: dict, axis_name) -> jax.Array:
   return (offset + jnp.arange(b)).astype(jnp.int32)
 
 
+def _scalar_draws(key, ids, num_steps: int, noise_shape, rbg_noise: bool):
+  """Per-sample (t, noise or RngBitGenerator key data u32[B, 4], u_uiv, u_text)."""
+  def one(i):
+    k = jax.random.fold_in(key, i)
+    kt, kn, ku, kx = jax.random.split(k, 4)
+    t = jax.random.randint(kt, (), 1, num_steps, dtype=jnp.int32)
+    noise = jax.random.bits(kn, (4,), jnp.uint32) if rbg_noise else jax.random.normal(kn, noise_shape, jnp.float32)
+    return t, noise, jax.random.uniform(ku, ()), jax.random.uniform(kx, ())
+  return jax.vmap(one)(ids)
+
+
 def _per_sample_draws(key, ids, x0_shape, num_steps: int, *, rbg_noise: bool = False):
   """Per-sample (t int32[B], noise f32[B, ...], u_uiv f32[B], u_text f32[B]).
 
@@ -50,19 +61,52 @@ def _per_sample_draws(key, ids, x0_shape, num_steps: int, *, rbg_noise: bool = F
   instead of threefry itself, whose counters and rounds XLA's CPU backend materialises as
   several u32 arrays of the noise's size. One unbatched draw per sample (a batched
   RngBitGenerator would mix the samples), so the noise is still a function of the sample id
-  only.
+  only; drawn in blocks along the first axis (`_noise_block`), the draws the fused step's
+  `_fused_x_t` makes.
   """
-  def one(i):
-    k = jax.random.fold_in(key, i)
-    kt, kn, ku, kx = jax.random.split(k, 4)
-    t = jax.random.randint(kt, (), 1, num_steps, dtype=jnp.int32)
-    noise = jax.random.bits(kn, (4,), jnp.uint32) if rbg_noise else jax.random.normal(kn, x0_shape, jnp.float32)
-    return t, noise, jax.random.uniform(ku, ()), jax.random.uniform(kx, ())
-  t, noise, u_uiv, u_text = jax.vmap(one)(ids)
+  t, noise, u_uiv, u_text = _scalar_draws(key, ids, num_steps, x0_shape, rbg_noise)
   if rbg_noise:
-    noise = jnp.stack([jax.random.normal(jax.random.wrap_key_data(noise[i], impl="rbg"), x0_shape, jnp.float32)
+    blocks = _num_blocks(x0_shape[0])
+    noise = jnp.stack([jnp.concatenate([_noise_block(noise[i], j, blocks, x0_shape) for j in range(blocks)])
                        for i in range(ids.shape[0])])
   return t, noise, u_uiv, u_text
+
+
+def _num_blocks(n: int, max_block: int = 12) -> int:
+  return min(d for d in range(1, n + 1) if n % d == 0 and n // d <= max_block)
+
+
+def _noise_block(key_data, j, blocks: int, shape) -> jax.Array:
+  """Block j (of `blocks` along axis 0) of a sample's RngBitGenerator noise of `shape`."""
+  key = jax.random.fold_in(jax.random.wrap_key_data(key_data, impl="rbg"), j)
+  return jax.random.normal(key, (shape[0] // blocks,) + tuple(shape[1:]), jnp.float32)
+
+
+def _fused_x_t(schedule, factors, t, key_data, target_scale: float) -> jax.Array:
+  """x_t f32[B, X, Y, Z, T*K] of the fused path, from the target's factors and the noise keys.
+
+  Built block by block along X in a lax.map per sample: x0 (a broadcast of the factors) and
+  the noise (`_noise_block`) of a block exist only inside the loop body, and the loop's
+  output, x_t, is stored once. Left to itself, XLA's CPU backend fuses the noise's erf_inv
+  and x0 into every consumer of x_t (in two layouts) and keeps the random bits and two
+  erf_inv intermediates, each x_t's size, alive through the backward pass.
+  """
+  fx, fy, fz = factors
+  b, n = fx.shape[0], fx.shape[-1]
+  blocks = _num_blocks(n)
+  shape = (n, fy.shape[-1], fz.shape[-1], fx.shape[1] * fx.shape[2])
+
+  def sample(i):
+    fxi = fx[i:i + 1].reshape(fx.shape[1:3] + (blocks, n // blocks))
+
+    def block(j):
+      x0 = diffusion.heatmap_to_diffusion(
+          heatmap.outer3_folded(jnp.take(fxi, j, axis=2)[None], fy[i:i + 1], fz[i:i + 1]), target_scale)
+      return diffusion.q_sample(schedule, x0, t[i:i + 1], _noise_block(key_data[i], j, blocks, shape)[None])[0]
+
+    return jax.lax.map(block, jnp.arange(blocks)).reshape(shape)
+
+  return jnp.stack([sample(i) for i in range(b)])
 
 
 def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *, train: bool = True):
@@ -78,12 +122,11 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
   b = joints.shape[0]
   fused = cfg.representation == "heatmap" and setup.loss.fused
   if fused:
-    # Channels-last from the start: x0 and the noise are formed in the denoiser's folded layout
-    # [B, X, Y, Z, T*K] and the noise comes from RngBitGenerator (`rbg_noise`), so x_t is one
-    # fusion over one bits buffer (other draws than the dense path's, same distribution).
+    # Channels-last from the start: x_t is formed block by block in the denoiser's folded layout
+    # [B, X, Y, Z, T*K] from the target's factors and RngBitGenerator noise (`_fused_x_t`;
+    # other draws than the dense path's, same distribution).
     factors = heatmap.gaussian_factors(joints, grid, setup.sigma, eps=setup.heatmap_eps)
     target_hm = None
-    x0 = diffusion.heatmap_to_diffusion(heatmap.outer3_folded(*factors), setup.target_scale)
   elif cfg.representation == "heatmap":
     target_hm = heatmap.gaussian_heatmap(joints, grid, setup.sigma, eps=setup.heatmap_eps)
     x0 = diffusion.heatmap_to_diffusion(target_hm, setup.target_scale)
@@ -92,8 +135,12 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
     x0 = diffusion.normalize_voxel_coords(grid.world_to_voxel(joints), grid.shape)
   else:
     raise NotImplementedError(f"model.representation={cfg.representation!r}")
-  t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps, rbg_noise=fused)
-  x_t = diffusion.q_sample(setup.schedule, x0, t, noise)
+  if fused:
+    t, key_data, u_uiv, u_text = _scalar_draws(key, ids, setup.schedule.num_steps, None, True)
+    x_t = _fused_x_t(setup.schedule, factors, t, key_data, setup.target_scale)
+  else:
+    t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps)
+    x_t = diffusion.q_sample(setup.schedule, x0, t, noise)
   if setup.p_drop_uiv > 0 or setup.p_drop_text > 0:
     uiv, text = diffusion.mask_conditions(uiv, text, u_uiv >= setup.p_drop_uiv, u_text >= setup.p_drop_text)
   rngs = {"dropout": jax.random.fold_in(key, -1)} if (train and cfg.dropout > 0) else None
