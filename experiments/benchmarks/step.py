@@ -23,8 +23,9 @@ Variants:
 Phases (--breakdown, optimised only): 'forward' (loss_fn value: UIV, targets, noising,
 forward, losses), 'grad' (its value_and_grad), 'step' (the full train_step).
 DDIM: `diffusion.ddim_sample` with the optimised model, one sample, --ddim-steps denoiser
-calls (jitted as one scan, timed after compilation); seconds per call x 100 gives the
-100-step figure (the runs are scaled, not run in full, unless --ddim-steps=100).
+calls (jitted as one scan, timed after compilation: --ddim-repeats runs after the first, or
+the first alone with 0); seconds per call x 100 gives the 100-step figure (scaled, not run
+in full, unless --ddim-steps=100). `--variants=` runs the DDIM case alone.
 The official figures (issue 8, PyTorch CPU, 2 threads, same kind of machine): 51.9 s median,
 15.1 GB peak RSS.
 """
@@ -81,7 +82,7 @@ def _batch(config, batch: int):
 
 
 def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compile_only: bool,
-           ddim_steps: int, microbatches: int = 1, faithful_steps: int = 1) -> dict:
+           ddim_steps: int, microbatches: int = 1, faithful_steps: int = 1, ddim_repeats: int = 2) -> dict:
   _measure.reset_peak()
   rss0 = _measure._status_kib("VmRSS")
   import jax
@@ -113,7 +114,10 @@ def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compil
     out["compile_s"] = time.perf_counter() - t0
     run = lambda: jax.block_until_ready(compiled(variables, uiv, text, jax.random.key(1)))  # noqa: E731
     out["first_s"], out["peak_bytes"] = _measure.peak_growth_bytes(run)
-    res = _measure.timings(run, max(1, steps - 1))
+    if ddim_repeats > 0:
+      res = _measure.timings(run, ddim_repeats)
+    else:  # the first call after compilation is the measurement
+      res = {"min_s": out["first_s"], "median_s": out["first_s"], "repeats": 1}
     out.update(res, ddim_steps=ddim_steps, per_call_s=res["median_s"] / ddim_steps,
                per_sample_100_s=100 * res["median_s"] / ddim_steps)
     return out
@@ -174,6 +178,8 @@ def main(argv=None) -> int:
   p.add_argument("--faithful-steps", type=int, default=1,
                  help="timed steps of the faithful variant (each takes minutes on 2 cores)")
   p.add_argument("--ddim-steps", type=int, default=3)
+  p.add_argument("--ddim-repeats", type=int, default=2,
+                 help="timed DDIM runs after the first (0: time the first run after compilation only)")
   p.add_argument("--no-ddim", action="store_true")
   p.add_argument("--no-xla-flags", dest="xla_flags", action="store_false",
                  help=f"run the optimised variant without XLA_FLAGS={OPTIMISED_XLA_FLAGS}")
@@ -181,13 +187,13 @@ def main(argv=None) -> int:
   a = p.parse_args(argv)
   if a.worker:
     print(json.dumps(worker(a.worker[0], a.worker[1], a.batch, a.steps, a.opt_remat, a.compile_only,
-                            a.ddim_steps, a.microbatches or a.batch, a.faithful_steps)))
+                            a.ddim_steps, a.microbatches or a.batch, a.faithful_steps, a.ddim_repeats)))
     return 0
 
   def run(variant, phase):
     args = ["--worker", variant, phase, "--batch", str(a.batch), "--steps", str(a.steps),
             "--ddim-steps", str(a.ddim_steps), "--microbatches", str(a.microbatches),
-            "--faithful-steps", str(a.faithful_steps)]
+            "--faithful-steps", str(a.faithful_steps), "--ddim-repeats", str(a.ddim_repeats)]
     args += ["--opt-remat"] * a.opt_remat + ["--compile-only"] * a.compile_only
     env = {"XLA_FLAGS": OPTIMISED_XLA_FLAGS} if variant == "optimised" and a.xla_flags else None
     r = _measure.run_worker(MODULE, args, env=env)
@@ -232,7 +238,8 @@ def main(argv=None) -> int:
     scaled = "measured in full" if a.ddim_steps == 100 else f"scaled from {a.ddim_steps} steps"
     print(f"\nDDIM, one sample, paper_w16 (optimised): {d['per_call_s']:.2f} s per denoiser call "
           f"(compile {d['compile_s']:.1f} s, {a.ddim_steps}-step scan min / median {d['min_s']:.2f} / "
-          f"{d['median_s']:.2f} s); 100 steps: {d['per_sample_100_s']:.1f} s per sample ({scaled}); "
+          f"{d['median_s']:.2f} s over {d['repeats']} run(s)); 100 steps: {d['per_sample_100_s']:.1f} s per "
+          f"sample ({scaled}); "
           f"peak {_measure.fmt_bytes(d['peak_bytes'])}")
   return 0
 

@@ -73,6 +73,7 @@ def _per_sample_draws(key, ids, x0_shape, num_steps: int, *, rbg_noise: bool = F
 
 
 def _num_blocks(n: int, max_block: int = 12) -> int:
+  """The fewest equal blocks of at most `max_block` planes that n planes split into."""
   return min(d for d in range(1, n + 1) if n % d == 0 and n // d <= max_block)
 
 
