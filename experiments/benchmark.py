@@ -6,6 +6,8 @@ Suites (each prints ratios against a reference measured in the same run):
   train  training samples/s and peak memory for tiny and small (issue 5).
   data   the host pipeline's samples/s next to training samples/s (issue 4).
   step   paper_w16 full training step, faithful vs optimised, and DDIM (issue 8).
+  gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
+         latency: the prepared one-shot run for a lent accelerator (issue 8).
 
 Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-SUITES = ("ops", "model", "train", "data", "step")
+SUITES = ("ops", "model", "train", "data", "step", "gpu")
 
 
 def main(argv: list[str] | None = None) -> int:
