@@ -237,8 +237,8 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
   term, and `heatmap.decode`, against the target `heatmap.outer3(*factors)`; but the target
   only ever appears inside fused reductions (a broadcast product of three 1-D factors), and
   the softmax is recomputed from the logits inside each reduction, so under jit nothing of
-  the size of a heatmap batch is stored but the logits themselves (and, in the backward
-  pass, their gradient).
+  the size of a heatmap batch is stored but the logits themselves and, in the backward pass
+  (a custom VJP, `_softmax_terms`), their gradient and at most one softmax volume.
 
   Args:
     logits: f32[B, T, K, X, Y, Z], or with `channels_last` f32[B, X, Y, Z, T * K] (channel
