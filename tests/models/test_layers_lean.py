@@ -139,3 +139,21 @@ def test_resblock_matmul_folds_the_norm_with_the_same_parameters():
   for g, r in zip(jax.tree_util.tree_leaves(jax.grad(loss(fast))(variables)),
                   jax.tree_util.tree_leaves(jax.grad(loss(ref_block))(variables))):
     np.testing.assert_allclose(g, r, rtol=1e-3, atol=1e-4 * float(jnp.max(jnp.abs(r))) + 1e-7)
+
+
+@pytest.mark.parametrize("c_in,c_out,kernel,stride,shape", [(40, 4, 3, 2, (2, 7, 6, 5)), (40, 3, 5, 2, (1, 9, 8, 7)),
+                                                            (60, 2, 3, 3, (1, 8, 7, 9))])
+def test_looped_shift_sum_with_strides(c_in, c_out, kernel, stride, shape):
+  """C_in > stride^3 C_out: the shift-sum form at strides 2 and 3 (its loop slices with the stride)."""
+  x = jax.random.normal(jax.random.key(0), shape + (c_in,))
+  w = jax.random.normal(jax.random.key(1), (kernel,) * 3 + (c_in, c_out))
+  p = kernel // 2
+  ref = lambda a, b: jax.lax.conv_general_dilated(  # noqa: E731
+      a, b, (stride,) * 3, ((p, p),) * 3, dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest")
+  ours = lambda a, b: conv3d_matmul(a, b, stride)  # noqa: E731
+  assert "scan" in str(jax.make_jaxpr(ours)(x, w))  # the looped shift-sum ran (fori_loop -> scan)
+  want = ref(x, w)
+  np.testing.assert_allclose(ours(x, w), want, atol=1e-5 * float(jnp.max(jnp.abs(want))))
+  ct = jax.random.normal(jax.random.key(2), want.shape)
+  for g, r in zip(jax.vjp(ours, x, w)[1](ct), jax.vjp(ref, x, w)[1](ct)):
+    np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(r))))
