@@ -194,8 +194,12 @@ def main(argv=None) -> int:
     return r
 
   results = {"scale": a.scale, "attention": a.attention, "chunk": a.chunk, "failed": []}
-  one = worker("--worker", "step", "--batch", "1", "--compile-only")
-  batch = search_batch(one, a.max_batch)
+  try:
+    one = worker("--worker", "step", "--batch", "1", "--compile-only")
+    batch = search_batch(one, a.max_batch)
+  except RuntimeError as e:  # e.g. the batch-1 program does not compile: still try to run batch 1
+    results["failed"].append((1, "compile-only: " + str(e).strip().splitlines()[-1][:300]))
+    batch = 1
   while batch >= 1 and "step" not in results:
     try:
       s = worker("--worker", "step", "--batch", str(batch), "--steps", str(a.steps))
