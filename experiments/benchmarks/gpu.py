@@ -156,6 +156,8 @@ def markdown(results: dict) -> str:
                  f"{s['samples_per_s']:.2f} | {s['model_flops'] / 1e12:.2f} | {mfu} | {peak} |")
   for b, why in results.get("failed", []):
     lines.append(f"\nbatch {b} did not run: {why}")
+  if results.get("ddim_failed"):
+    lines.append(f"\nDDIM did not run: {results['ddim_failed']}")
   if d:
     lines.append(f"\nDDIM, one sample, {d['ddim_steps']} steps: {d['sample_s']:.2f} s per sample "
                  f"({d['per_call_s'] * 1e3:.1f} ms per denoiser call; compile {d['compile_s']:.1f} s)")
@@ -213,7 +215,10 @@ def main(argv=None) -> int:
     s["mfu"] = s["model_flops"] / s["median_s"] / (peak * 1e12) if peak else None
     results["step"] = s
   if not a.no_ddim:
-    results["ddim"] = worker("--worker", "ddim", "--ddim-steps", str(a.ddim_steps))
+    try:
+      results["ddim"] = worker("--worker", "ddim", "--ddim-steps", str(a.ddim_steps))
+    except RuntimeError as e:  # keep the step's results
+      results["ddim_failed"] = str(e).strip().splitlines()[-1][:300]
   text = markdown(results)
   print("\n" + text)
   os.makedirs(a.out, exist_ok=True)
