@@ -130,6 +130,13 @@ def test_config_rejects_unknown_conv_impl():
     get_preset("tiny", conv_impl="winograd")
 
 
+def _fused_noise(step, key_data, shape):
+  """The fused step's RngBitGenerator noise f32[B, *shape], drawn whole, block after block."""
+  blocks = step._num_blocks(shape[0])
+  return jnp.stack([jnp.concatenate([step._noise_block(kd, j, blocks, shape) for j in range(blocks)])
+                    for kd in key_data])
+
+
 @pytest.fixture(scope="module")
 def tiny_step_inputs():
   from experiments.configs import base
@@ -153,12 +160,11 @@ def test_fused_step_loss_matches_dense_with_the_same_draws(tiny_step_inputs, mon
   fused = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True))
   key, ids = jax.random.key(5), jnp.arange(2, dtype=jnp.int32)
   loss_f, m_f = jax.jit(lambda p: step.loss_fn(p, fused, batch, key, ids))(params)
-  draws = step._per_sample_draws
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
 
-  def same_draws(key, ids, shape, num_steps, rbg_noise=False):  # the fused path's draws, unfolded
-    t, noise, u, v = draws(key, ids, folded, num_steps, rbg_noise=True)
-    return t, unfold_motion(noise, cfg.num_frames, cfg.num_joints), u, v
+  def same_draws(key, ids, shape, num_steps):  # the fused path's draws, unfolded
+    t, key_data, u, v = step._scalar_draws(key, ids, num_steps, None, True)
+    return t, unfold_motion(_fused_noise(step, key_data, folded), cfg.num_frames, cfg.num_joints), u, v
 
   monkeypatch.setattr(step, "_per_sample_draws", same_draws)
   loss_d, m_d = jax.jit(lambda p: step.loss_fn(p, setup, batch, key, ids))(params)
@@ -232,10 +238,11 @@ def test_fused_x_t_equals_q_sample_of_the_rbg_draws(tiny_step_inputs):
   t, key_data, _, _ = step._scalar_draws(key, ids, n, None, True)
   x_t = jax.jit(lambda f, t, kd: step._fused_x_t(setup.schedule, f, t, kd, setup.target_scale))(factors, t, key_data)
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
-  t2, noise, _, _ = step._per_sample_draws(key, ids, folded, n, rbg_noise=True)
+  noise = _fused_noise(step, key_data, folded)
   x0 = diffusion.heatmap_to_diffusion(heatmap.outer3_folded(*factors), setup.target_scale)
-  np.testing.assert_array_equal(t, t2)
-  np.testing.assert_allclose(x_t, diffusion.q_sample(setup.schedule, x0, t2, noise), rtol=1e-5, atol=1e-5)
+  t_dense = step._per_sample_draws(key, ids, folded, n)[0]
+  np.testing.assert_array_equal(t, t_dense)  # both paths draw the same diffusion steps
+  np.testing.assert_allclose(x_t, diffusion.q_sample(setup.schedule, x0, t, noise), rtol=1e-5, atol=1e-5)
   assert step._num_blocks(cfg.grid_shape[0]) > 1  # the blocked path is what ran
   half = cfg.grid_shape[0] // step._num_blocks(cfg.grid_shape[0])
   assert not np.allclose(noise[:, :half], noise[:, half:2 * half])  # blocks draw different noise

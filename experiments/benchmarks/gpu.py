@@ -104,28 +104,10 @@ def step_worker(scale: str, batch: int, steps: int, attention: str, chunk: int, 
 
 
 def ddim_worker(scale: str, ddim_steps: int, attention: str, chunk: int) -> dict:
-  import jax
-  import jax.numpy as jnp
-  from uniinter_jax import diffusion
-  from uniinter_jax.models import Denoiser, init_params, make_denoise_fn
+  from experiments.benchmarks.step import ddim_program
   setup, _ = build(scale, 1, attention, chunk)
-  cfg = setup.model
-  variables = init_params(cfg, jax.random.key(0))
-  g = tuple(cfg.grid_shape)
-  uiv = jnp.zeros((1, cfg.num_frames) + g + (3,), jnp.float32)
-  text = jnp.zeros((1, cfg.text_dim), jnp.float32)
-  shape = (1, cfg.num_frames, cfg.num_joints) + g
-
-  def sample(variables, uiv, text, key):
-    fn = make_denoise_fn(Denoiser(cfg), variables, uiv, text, target_scale=setup.target_scale)
-    return diffusion.ddim_sample(fn, setup.schedule, shape, key, num_steps=ddim_steps)
-
-  t0 = time.perf_counter()
-  compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()
-  compile_s = time.perf_counter() - t0
-  t0 = time.perf_counter()
-  jax.block_until_ready(compiled(variables, uiv, text, jax.random.key(1)))
-  total = time.perf_counter() - t0
+  compile_s, run = ddim_program(setup, ddim_steps)
+  total = _measure.timings(run, 1)["min_s"]
   return {"case": "ddim", "ddim_steps": ddim_steps, "compile_s": compile_s, "sample_s": total,
           "per_call_s": total / ddim_steps, **_device_info()}
 

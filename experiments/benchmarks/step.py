@@ -81,6 +81,30 @@ def _batch(config, batch: int):
   return {k: host[k] for k in DEVICE_KEYS if k in host}
 
 
+def ddim_program(setup, ddim_steps: int):
+  """(compile seconds, run): one DDIM sample of `ddim_steps` denoiser calls with `setup`'s model
+  (initial parameters, empty conditions), jitted as one scan; run() samples and blocks."""
+  import jax
+  import jax.numpy as jnp
+  from uniinter_jax import diffusion
+  from uniinter_jax.models import Denoiser, init_params, make_denoise_fn
+  cfg = setup.model
+  variables = init_params(cfg, jax.random.key(0))
+  g = tuple(cfg.grid_shape)
+  uiv = jnp.zeros((1, cfg.num_frames) + g + (3,), jnp.float32)
+  text = jnp.zeros((1, cfg.text_dim), jnp.float32)
+  shape = (1, cfg.num_frames, cfg.num_joints) + g
+
+  def sample(variables, uiv, text, key):
+    fn = make_denoise_fn(Denoiser(cfg), variables, uiv, text, target_scale=setup.target_scale)
+    return diffusion.ddim_sample(fn, setup.schedule, shape, key, num_steps=ddim_steps)
+
+  t0 = time.perf_counter()
+  compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()
+  compile_s = time.perf_counter() - t0
+  return compile_s, lambda: jax.block_until_ready(compiled(variables, uiv, text, jax.random.key(1)))
+
+
 def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compile_only: bool,
            ddim_steps: int, microbatches: int = 1, faithful_steps: int = 1, ddim_repeats: int = 2) -> dict:
   _measure.reset_peak()
@@ -96,23 +120,7 @@ def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compil
          "model": {k: getattr(setup.model, k) for k in ("dtype", "remat", "attention_impl", "conv_impl")},
          "fused_loss": setup.loss.fused}
   if phase == "ddim":
-    from uniinter_jax import diffusion
-    from uniinter_jax.models import Denoiser, init_params, make_denoise_fn
-    cfg = setup.model
-    variables = init_params(cfg, jax.random.key(0))
-    g = tuple(cfg.grid_shape)
-    uiv = jnp.zeros((1, cfg.num_frames) + g + (3,), jnp.float32)
-    text = jnp.zeros((1, cfg.text_dim), jnp.float32)
-    shape = (1, cfg.num_frames, cfg.num_joints) + g
-
-    def sample(variables, uiv, text, key):
-      fn = make_denoise_fn(Denoiser(cfg), variables, uiv, text, target_scale=setup.target_scale)
-      return diffusion.ddim_sample(fn, setup.schedule, shape, key, num_steps=ddim_steps)
-
-    t0 = time.perf_counter()
-    compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()
-    out["compile_s"] = time.perf_counter() - t0
-    run = lambda: jax.block_until_ready(compiled(variables, uiv, text, jax.random.key(1)))  # noqa: E731
+    out["compile_s"], run = ddim_program(setup, ddim_steps)
     out["first_s"], out["peak_bytes"] = _measure.peak_growth_bytes(run)
     if ddim_repeats > 0:
       res = _measure.timings(run, ddim_repeats)

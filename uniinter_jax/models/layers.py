@@ -16,6 +16,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from uniinter_jax.models.config import CONV_IMPLS
+
 torch_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
@@ -78,9 +80,6 @@ class Conv3d(nn.Module):
     if self.impl == "matmul":
       return _MatmulConv(self.features, self.kernel, self.stride, self.dtype, name="conv")(x, norm)
     raise ValueError(f"Conv3d: impl must be one of {CONV_IMPLS}, got {self.impl!r}")
-
-
-CONV_IMPLS = ("xla", "matmul")
 
 
 class _MatmulConv(nn.Module):

@@ -44,7 +44,14 @@ def _sample_ids(batch: dict, axis_name) -> jax.Array:
 
 
 def _scalar_draws(key, ids, num_steps: int, noise_shape, rbg_noise: bool):
-  """Per-sample (t, noise or RngBitGenerator key data u32[B, 4], u_uiv, u_text)."""
+  """Per-sample (t, noise or RngBitGenerator key data u32[B, 4], u_uiv, u_text).
+
+  rbg_noise: instead of threefry noise of `noise_shape`, return key data for XLA's
+  RngBitGenerator (`_noise_block`), whose noise XLA's CPU backend draws without
+  materialising threefry's counters and rounds (several u32 arrays of the noise's size); one
+  unbatched draw per sample (a batched RngBitGenerator would mix the samples), so the noise
+  is still a function of the sample id only.
+  """
   def one(i):
     k = jax.random.fold_in(key, i)
     kt, kn, ku, kx = jax.random.split(k, 4)
@@ -54,22 +61,11 @@ def _scalar_draws(key, ids, num_steps: int, noise_shape, rbg_noise: bool):
   return jax.vmap(one)(ids)
 
 
-def _per_sample_draws(key, ids, x0_shape, num_steps: int, *, rbg_noise: bool = False):
-  """Per-sample (t int32[B], noise f32[B, ...], u_uiv f32[B], u_text f32[B]).
-
-  rbg_noise: draw the noise from XLA's RngBitGenerator seeded by the sample's threefry key
-  instead of threefry itself, whose counters and rounds XLA's CPU backend materialises as
-  several u32 arrays of the noise's size. One unbatched draw per sample (a batched
-  RngBitGenerator would mix the samples), so the noise is still a function of the sample id
-  only; drawn in blocks along the first axis (`_noise_block`), the draws the fused step's
-  `_fused_x_t` makes.
-  """
-  t, noise, u_uiv, u_text = _scalar_draws(key, ids, num_steps, x0_shape, rbg_noise)
-  if rbg_noise:
-    blocks = _num_blocks(x0_shape[0])
-    noise = jnp.stack([jnp.concatenate([_noise_block(noise[i], j, blocks, x0_shape) for j in range(blocks)])
-                       for i in range(ids.shape[0])])
-  return t, noise, u_uiv, u_text
+def _per_sample_draws(key, ids, x0_shape, num_steps: int):
+  """Per-sample (t int32[B], threefry noise f32[B, *x0_shape], u_uiv f32[B], u_text f32[B]) of
+  the dense path; each a function of the sample id only. (The fused path draws its noise from
+  RngBitGenerator, block by block: `_fused_x_t`.)"""
+  return _scalar_draws(key, ids, num_steps, x0_shape, False)
 
 
 def _num_blocks(n: int, max_block: int = 12) -> int:
