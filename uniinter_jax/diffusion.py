@@ -215,6 +215,65 @@ def diffusion_to_heatmap(x: jax.Array, scale: float = 1.0) -> jax.Array:
   return x / scale
 
 
+TARGET_NORMS = ("sum", "l2")
+
+
+def heatmap_l2_norm(grid_shape: tuple[int, int, int], sigma: float) -> float:
+  """||p||_2 of the sum-normalised Gaussian heatmap of one joint at the grid's centre.
+
+  The product over axes of the 1-D factors' norms (the heatmap is separable), in float64:
+  2.90e-2 at 48^3 with sigma 3, 0.150 at 16^3 with sigma 1. Away from the faces it does not
+  depend on where the joint is (the border changes it by < 0.1 % for joints 3 sigma inside).
+  """
+  if len(tuple(grid_shape)) != 3 or any(int(n) < 1 for n in grid_shape):
+    raise ValueError(f"grid_shape: expected 3 positive ints, got {grid_shape!r}")
+  if not float(sigma) > 0:
+    raise ValueError(f"sigma: expected a positive std in voxels, got {sigma!r}")
+  norm = 1.0
+  for n in grid_shape:
+    d = np.arange(int(n), dtype=np.float64) - (int(n) - 1) / 2.0
+    f = np.exp(-d * d / (2.0 * float(sigma) ** 2))
+    f /= f.sum()
+    norm *= float(np.sqrt(np.sum(f * f)))
+  return norm
+
+
+def target_scale_for(norm: str, scale: float, grid_shape, sigma: float) -> float:
+  """The factor that takes a sum-normalised heatmap to diffusion space.
+
+  norm: 'sum' (official): x0 = scale * heatmap, the heatmap summing to 1 (scale 1 official);
+    'l2' (calibrated): x0 = scale * heatmap / ||heatmap||_2, each joint's volume of unit L2
+    norm times `scale`, so that the matched-filter SNR (`matched_filter_snr`) is
+    scale * sqrt(abar / (1 - abar)): 1 at the cosine schedule's midpoint for scale 1.
+  Returns the effective factor s of `heatmap_to_diffusion(heatmap, s)`.
+  """
+  if norm not in TARGET_NORMS:
+    raise ValueError(f"target_norm: expected one of {TARGET_NORMS}, got {norm!r}")
+  _check_scale(scale)
+  return float(scale) if norm == "sum" else float(scale) / heatmap_l2_norm(grid_shape, sigma)
+
+
+def matched_filter_snr(schedule: Schedule, signal_norm: float) -> np.ndarray:
+  """SNR of the best linear detector of x0 in x_t at every step: sqrt(abar) ||x0|| / sqrt(1 - abar).
+
+  For the heatmap representation ||x0|| = scale * heatmap_l2_norm(grid, sigma) per joint and
+  frame (`target_scale_for(...) * heatmap_l2_norm(...)`): the correlation of x_t with the
+  known blob shape, against unit white noise. Above ~1 the joint's position can be read from
+  x_t; far below it x_t says nothing about it. For joint coordinates (regression) pass the
+  coordinate's spread (the standard deviation of x0).
+
+  Args:
+    schedule: the diffusion schedule (N steps).
+    signal_norm: ||x0||_2 of one unit of signal (> 0).
+  Returns:
+    f64[N], step t = 0 .. N - 1.
+  """
+  if not float(signal_norm) > 0:
+    raise ValueError(f"signal_norm: expected > 0, got {signal_norm!r}")
+  abar = np.asarray(schedule.alphas_cumprod, np.float64)
+  return np.sqrt(abar) * float(signal_norm) / np.sqrt(np.maximum(1.0 - abar, 1e-30))
+
+
 def normalize_voxel_coords(coords: jax.Array, grid_shape: tuple[int, int, int]) -> jax.Array:
   """Continuous voxel coordinates f32[..., 3] in [0, n - 1] -> [-1, 1] per axis (regression x0)."""
   n = jnp.asarray(grid_shape, jnp.float32) - 1.0

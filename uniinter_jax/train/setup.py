@@ -47,11 +47,13 @@ def loss_config(config) -> LossConfig:
   the step computes the heatmap terms, see `LossConfig.fused`)."""
   l = config.loss
   fused = bool(l.get("fused", False))
+  rec_norm = str(l.get("rec_norm", "mean"))
   if l.variant == "official":
-    return LossConfig.official(fused=fused)
+    return LossConfig.official(fused=fused, rec_norm=rec_norm)
   return LossConfig(variant=l.variant, units=l.units, rec_weight=float(l.rec_weight),
                     pos_weight=float(l.pos_weight), vel_weight=float(l.vel_weight),
-                    sk_weight=float(l.sk_weight), ori_weight=float(l.ori_weight), fused=fused)
+                    sk_weight=float(l.sk_weight), ori_weight=float(l.ori_weight), rec_norm=rec_norm,
+                    fused=fused)
 
 
 def learning_rate(config) -> optax.Schedule:
@@ -85,7 +87,7 @@ class Setup:
   lr: optax.Schedule
   sigma: float
   heatmap_eps: float
-  target_scale: float
+  target_scale: float  # effective: heatmap -> diffusion space (`diffusion.target_scale_for`)
   p_drop_uiv: float
   p_drop_text: float
   ema_decay: float
@@ -94,10 +96,12 @@ class Setup:
   def from_config(cls, config) -> "Setup":
     model = model_config(config)
     d = config.diffusion
+    scale = diffusion.target_scale_for(str(d.get("target_norm", "sum")), float(d.target_scale),
+                                       model.grid_shape, float(d.sigma))
     return cls(model=model, grid=grid_for(model),
                schedule=diffusion.make_schedule(d.schedule, int(d.num_steps)),
                loss=loss_config(config), tx=optimizer(config), lr=learning_rate(config),
-               sigma=float(d.sigma), heatmap_eps=float(d.heatmap_eps), target_scale=float(d.target_scale),
+               sigma=float(d.sigma), heatmap_eps=float(d.heatmap_eps), target_scale=scale,
                p_drop_uiv=float(d.p_drop_uiv), p_drop_text=float(d.p_drop_text),
                ema_decay=float(config.optim.ema_decay))
 
