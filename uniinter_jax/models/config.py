@@ -23,6 +23,7 @@ REPRESENTATIONS = ("heatmap", "regression")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked")
 CONV_IMPLS = ("xla", "matmul")
+INPUT_SKIPS = ("none", "jointwise")
 
 
 def _ceil_half(n: int) -> int:
@@ -65,6 +66,10 @@ class ModelConfig:
     conv_impl: how every 3-D convolution runs: 'xla' (default, `lax.conv_general_dilated`) or
       'matmul' (`layers.conv3d_matmul`: im2col or shift-sum around one GEMM; same parameters,
       same result to float rounding; several times faster on XLA's CPU backend).
+    input_skip: 'none' (official: x_t reaches the logits only through the U-Net) or
+      'jointwise' (heatmap representation: `models.skip.JointwiseSkip` adds a learnt,
+      per-joint filter of x_t to the logits; docs/deviations.md, "Joint-wise input skip").
+    input_skip_kernel: odd tap length of the joint-wise skip's separable filter.
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
@@ -89,6 +94,8 @@ class ModelConfig:
   attention_impl: str = "auto"
   attention_chunk_size: int = 1024
   conv_impl: str = "xla"
+  input_skip: str = "none"
+  input_skip_kernel: int = 3
 
   def __post_init__(self):
     # Normalise list-valued fields (e.g. from ml_collections) to tuples so the config hashes.
@@ -181,6 +188,13 @@ class ModelConfig:
       fail("attention_impl", f"one of {ATTENTION_IMPLS}", self.attention_impl)
     if self.conv_impl not in CONV_IMPLS:
       fail("conv_impl", f"one of {CONV_IMPLS}", self.conv_impl)
+    if self.input_skip not in INPUT_SKIPS:
+      fail("input_skip", f"one of {INPUT_SKIPS}", self.input_skip)
+    if self.input_skip != "none" and self.representation != "heatmap":
+      fail("input_skip", "'none' with representation='regression' (the skip acts on heatmap logits; "
+           "pass --config.model.input_skip=none for the regression ablation)", self.input_skip)
+    if self.input_skip_kernel < 1 or self.input_skip_kernel % 2 == 0:
+      fail("input_skip_kernel", "an odd int >= 1", self.input_skip_kernel)
     if not 0.0 <= self.dropout < 1.0:
       fail("dropout", "a rate in [0, 1)", self.dropout)
     factor = 2 ** num_levels

@@ -33,6 +33,7 @@ from uniinter_jax.models.conditioner import ConditionPyramid
 from uniinter_jax.models.config import ModelConfig
 from uniinter_jax.models.embeddings import TimeTextEmbedding
 from uniinter_jax.models.layers import Conv3d, Dense, GroupNorm
+from uniinter_jax.models.skip import JointwiseSkip
 
 
 def fold_motion(x: jax.Array) -> jax.Array:
@@ -96,8 +97,12 @@ class Denoiser(nn.Module):
     conds = ConditionPyramid(cfg.cond_widths, cfg.cond_kernel, cfg.num_groups, cfg.norm_eps,
                              dtype, cfg.conv_impl, name="cond")(uiv)
     if cfg.representation == "heatmap":
-      h = self._unet((x_t if channels_last else fold_motion(x_t)).astype(dtype), emb, conds, train)
+      x_folded = x_t if channels_last else fold_motion(x_t)
+      h = self._unet(x_folded.astype(dtype), emb, conds, train)
       logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(h)
+      if cfg.input_skip == "jointwise":
+        skip, unet_weight = JointwiseSkip(cfg.input_skip_kernel, name="input_skip")(x_folded, t)
+        logits = unet_weight * logits.astype(jnp.float32) + skip
       if channels_last:
         return logits.astype(jnp.float32)
       logits = unfold_motion(logits.astype(jnp.float32), cfg.num_frames, cfg.num_joints)
@@ -214,6 +219,11 @@ def init_params(config: ModelConfig, key: jax.Array) -> dict:
     {'params': ...} float32 tree, same structure as `Denoiser(config).init(...)`.
   """
   abstract = abstract_params(config)
+  skip = abstract["params"].get("input_skip") if "params" in abstract else None
+  if skip is not None:  # its own initialisers (identity taps, a set gain), not PyTorch's
+    abstract = {**abstract, "params": {k: v for k, v in abstract["params"].items() if k != "input_skip"}}
+    skip_params = JointwiseSkip(config.input_skip_kernel).init(
+        jax.random.fold_in(key, 1), jnp.zeros((1, 1, 1, 1, 1)), jnp.zeros((1,), jnp.int32))["params"]
   leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(abstract)
   fan_in = {}
   for path, leaf in leaves_with_path:
@@ -232,7 +242,15 @@ def init_params(config: ModelConfig, key: jax.Array) -> dict:
       leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
     else:
       leaves.append((chunk / math.sqrt(fan_in[names[:-1]])).astype(leaf.dtype))
-  return jax.tree_util.tree_unflatten(treedef, leaves)
+  variables = jax.tree_util.tree_unflatten(treedef, leaves)
+  if skip is not None:
+    # With the skip, the U-Net's output conv starts at zero (as guided diffusion's zero_module):
+    # the first prediction is the skip's alone, and the U-Net learns what to add.
+    params = dict(variables["params"])
+    params["out_conv"] = jax.tree_util.tree_map(jnp.zeros_like, params["out_conv"])
+    params["input_skip"] = skip_params
+    variables = {**variables, "params": params}
+  return variables
 
 
 def count_params(tree) -> int:

@@ -1,0 +1,103 @@
+"""The joint-wise input skip: a path from x_t straight to the logits, one joint at a time.
+
+The official UNet4D folds the T x K joint heatmaps of x_t into channels and squeezes them
+through its first convolution (880 -> 128 channels at the paper scale, 352 -> 16 tiny), and
+every skip connection is stored after a stride-2 downsample. A rank-128 linear map cannot
+carry 880 independent joint positions, so where x_t holds the answer (small t) the network
+cannot read it back out: teacher-forced predictions at t = 1 and t = 500 agree (docs/results.md).
+
+`JointwiseSkip` reads every (t, k) channel of x_t on its own, with one set of weights shared
+by all channels, and returns the logits that channel's evidence gives and how much of a say
+the U-Net keeps:
+
+    z_c    = (w_x * w_y * w_z)(x_t[c]) / rms_voxels(...)       separable filter, started at the identity
+    skip_c = g(t) * gate_c * log(relu(z_c - KAPPA) + FLOOR)
+    gate_c = clip((max_voxels z_c - GATE_LO) / (GATE_HI - GATE_LO), 0, 1)   (no gradient)
+    logits = (1 - gate_c) * unet_c + skip_c
+
+In noise units (z is normalised by its rms, which bounds the noise's std from above) only
+voxels KAPPA = 3 rms above zero count as evidence: a Gaussian blob thresholded that way stays
+symmetric about the joint, so softmax(log(relu(z - KAPPA))) decodes the joint to sub-voxel
+precision while pure noise adds nothing but the constant FLOOR. The gate measures that
+evidence by the channel's peak: the max of 4096 unit normals is about 3.6, a joint at small t
+stands 15-45 rms high; from GATE_LO = 5 to GATE_HI = 10 the channel's logits pass from the
+U-Net (the prior, what the conditions and the other joints say) to the joint's own evidence.
+g(t) >= 0 is a learnt factor (a small MLP of the step's sinusoidal features, softplus,
+started at 1). Everything is scale-free: the same path works at any target scale and grid.
+On a 16^3 grid with the calibrated scale it decodes joints from x_t to 0.03 / 0.05 / 0.09
+voxel at t = 1 / 5 / 10 before any training (docs/model.md).
+
+Costs: 3 x kernel multiply-adds per voxel and channel (paper scale, kernel 3: 0.9 GFLOP per
+sample, against ~2.4 TFLOP for the U-Net), 3 * kernel + a few hundred parameters.
+Shapes: x f32[B, X, Y, Z, C] (the folded layout, channel t * K + k), t int[B] ->
+(skip logits f32[B, X, Y, Z, C], U-Net weight 1 - gate f32[B, 1, 1, 1, C]).
+"""
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from uniinter_jax.models.embeddings import sinusoidal_embedding
+
+INIT_GAIN = 1.0
+KAPPA = 3.0
+FLOOR = 1e-5
+GATE_LO, GATE_HI = 5.0, 10.0
+_FEATURES = 32
+
+
+def separable_filter(x: jax.Array, taps: tuple[jax.Array, jax.Array, jax.Array]) -> jax.Array:
+  """Zero-padded 'same' correlation of every channel with the separable kernel wx (x) wy (x) wz.
+
+  Args:
+    x: f32[B, X, Y, Z, C].
+    taps: (w_x, w_y, w_z), each f32[k] with k odd (centre tap at k // 2).
+  Returns:
+    f32[B, X, Y, Z, C]: y[i, j, l] = sum_{a, b, c} w_x[a] w_y[b] w_z[c] x[i + a - k//2, ...].
+  """
+  for axis, w in zip((1, 2, 3), taps):
+    k = w.shape[0]
+    if k % 2 == 0:
+      raise ValueError(f"separable_filter: taps must have odd length, got {k}")
+    r = k // 2
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (r, r)
+    xp = jnp.pad(x, pad)
+    n = x.shape[axis]
+    x = sum(w[a] * jax.lax.slice_in_dim(xp, a, a + n, axis=axis) for a in range(k))
+  return x
+
+
+def _delta(k: int):
+  def init(key, shape, dtype=jnp.float32):
+    del key
+    return jnp.asarray(np.eye(1, k, k // 2, dtype=np.float32)[0], dtype)
+  return init
+
+
+class JointwiseSkip(nn.Module):
+  """See the module docstring.
+
+  Attributes:
+    kernel: odd length of each 1-D tap vector.
+  """
+  kernel: int = 3
+
+  @nn.compact
+  def __call__(self, x: jax.Array, t: jax.Array) -> jax.Array:
+    x = x.astype(jnp.promote_types(x.dtype, jnp.float32))
+    taps = tuple(self.param(f"taps_{a}", _delta(self.kernel), (self.kernel,)) for a in "xyz")
+    z = separable_filter(x, taps)
+    rms = jnp.sqrt(jnp.mean(jnp.square(z), axis=(1, 2, 3), keepdims=True) + 1e-12)
+    h = sinusoidal_embedding(t, _FEATURES)
+    h = nn.silu(nn.Dense(_FEATURES, name="gain_fc1")(h))
+    bias = float(np.log(np.expm1(INIT_GAIN)))
+    g = nn.softplus(nn.Dense(1, kernel_init=nn.initializers.zeros,
+                             bias_init=nn.initializers.constant(bias), name="gain_fc2")(h))
+    z = z / rms
+    gate = jax.lax.stop_gradient(
+        jnp.clip((jnp.max(z, axis=(1, 2, 3), keepdims=True) - GATE_LO) / (GATE_HI - GATE_LO), 0.0, 1.0))
+    skip = g[:, None, None, None, :] * gate * jnp.log(jax.nn.relu(z - KAPPA) + FLOOR)
+    return skip, 1.0 - gate
