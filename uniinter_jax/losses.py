@@ -33,6 +33,7 @@ from uniinter_jax.grid import Grid
 
 VARIANTS = ("paper", "official")
 UNITS = ("metres", "voxels")
+REC_NORMS = ("mean", "target")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +45,12 @@ class LossConfig:
   units: joint units for the paper variant, "metres" (default) or "voxels"
     (the official code's); the official variant always uses voxels.
   *_weight: lambda of each term; L_rec has weight `rec_weight`.
+  rec_norm: how L_rec is normalised per (t, k): "mean" (both variants as published: the
+    mean over voxels, which makes the paper's term ~1e-6 and needs the official code's 1e6
+    weight) or "target" (divided by the target's own norm, sum_v (p_hat - p)^2 / sum_v p^2,
+    and for the official variant also sum_v |p_hat - p| / sum_v p: 0 for a perfect and
+    about 2 for a disjoint prediction at any grid size, sigma or target scale, so the term's
+    gradient is comparable to the joint terms'; docs/deviations.md).
   fused: how the training step computes L_rec and the decode (not what it computes):
     False (default) materialises the dense target and the softmax volumes; True uses
     `fused_heatmap_terms` on the logits and the target's 1-D factors (same values to float
@@ -56,9 +63,12 @@ class LossConfig:
   vel_weight: float = 0.1
   sk_weight: float = 0.1
   ori_weight: float = 1.0
+  rec_norm: str = "mean"
   fused: bool = False
 
   def __post_init__(self):
+    if self.rec_norm not in REC_NORMS:
+      raise ValueError(f"rec_norm: expected one of {REC_NORMS}, got {self.rec_norm!r}")
     if self.variant not in VARIANTS:
       raise ValueError(f"variant: expected one of {VARIANTS}, got {self.variant!r}")
     if self.units not in UNITS:
@@ -104,18 +114,27 @@ def _mask_for(mask, shape, name="mask"):
 
 # -- paper terms -----------------------------------------------------------------
 
-def reconstruction(pred: jax.Array, target: jax.Array, mask: jax.Array | None = None) -> jax.Array:
-  """L_rec: mean squared error between distributions.
+def reconstruction(pred: jax.Array, target: jax.Array, mask: jax.Array | None = None, *,
+                   norm: str = "mean") -> jax.Array:
+  """L_rec: squared error between distributions.
 
   Args:
     pred, target: f32[..., T, K, X, Y, Z] heatmaps.
-    mask: optional bool[..., T, K]; the mean runs over valid (t, k) and all voxels.
+    mask: optional bool[..., T, K]; the mean runs over valid (t, k).
+    norm: "mean" (the paper: the mean over voxels) or "target" (the sum over voxels divided
+      by sum_v target^2: a relative error, see `LossConfig.rec_norm`).
   Returns:
     scalar.
   """
   pred, target = _pair(pred, target, (None, None, None, None, None))
   mask = _mask_for(mask, pred.shape[:-3])
-  per_tk = jnp.mean(jnp.square(pred - target), axis=(-3, -2, -1))
+  if norm not in REC_NORMS:
+    raise ValueError(f"norm: expected one of {REC_NORMS}, got {norm!r}")
+  if norm == "mean":
+    per_tk = jnp.mean(jnp.square(pred - target), axis=(-3, -2, -1))
+  else:
+    per_tk = jnp.sum(jnp.square(pred - target), axis=(-3, -2, -1)) / jnp.maximum(
+        jnp.sum(jnp.square(target), axis=(-3, -2, -1)), 1e-30)
   return _masked_mean(per_tk, mask)
 
 
@@ -190,13 +209,17 @@ def _official_bones(x):
   return v / (length + 1e-8), length
 
 
-def official_terms(pred_heatmap, target_heatmap, pred_voxels, target_voxels, mask=None) -> dict:
+def official_terms(pred_heatmap, target_heatmap, pred_voxels, target_voxels, mask=None, *,
+                   rec_norm: str = "mean") -> dict:
   """The official code's unweighted loss terms, in voxel units.
 
   Args:
     pred_heatmap, target_heatmap: f32[..., T, K, X, Y, Z] or both None (regression).
     pred_voxels, target_voxels: f32[..., T, 22, 3] continuous voxel coordinates.
     mask: bool[..., T, 22] or None (all valid).
+    rec_norm: "mean" (official: MSE + L1 over all elements) or "target" (per (t, k) the sums
+      of the squared and absolute errors over voxels divided by sum_v target^2 and
+      sum_v target, then the mean over (t, k), masked entries counting 0 as officially).
   Returns:
     dict with "rec" (heatmap MSE + L1), "pos", "vel", "sk" (bone direction and
     length, each with its temporal difference) and "ori" (1 - cos of the
@@ -222,14 +245,21 @@ def official_terms(pred_heatmap, target_heatmap, pred_voxels, target_voxels, mas
   if pred_heatmap is not None or target_heatmap is not None:
     ph, gh = _pair(pred_heatmap, target_heatmap, (None, None, None, None, None), ("pred_heatmap", "target_heatmap"))
     mh = m[..., None, None, None]
-    terms["rec"] = _mse_l1(ph * mh, gh * mh)
+    if rec_norm == "mean":
+      terms["rec"] = _mse_l1(ph * mh, gh * mh)
+    else:
+      d = (ph - gh) * mh
+      vox = (-3, -2, -1)
+      per_tk = (jnp.sum(d * d, vox) / jnp.maximum(jnp.sum(gh * gh, vox), 1e-30)
+                + jnp.sum(jnp.abs(d), vox) / jnp.maximum(jnp.sum(jnp.abs(gh), vox), 1e-30))
+      terms["rec"] = jnp.mean(per_tk)
   return terms
 
 
 # -- fused heatmap terms ----------------------------------------------------------------
 
 def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Array | None = None,
-                        variant: str = "paper", channels_last: bool = False
+                        variant: str = "paper", channels_last: bool = False, rec_norm: str = "mean"
                         ) -> tuple[jax.Array, jax.Array]:
   """Per-sample L_rec and the soft-argmax joints straight from the denoiser's logits.
 
@@ -250,6 +280,8 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
     variant: "paper" (masked mean over valid (t, k) of the voxel-mean squared error, as
       `reconstruction`) or "official" (MSE + L1 of the mask-multiplied volumes over all
       elements, as `official_terms`' "rec").
+    rec_norm: "mean" or "target" (`LossConfig.rec_norm`; the target's sums come from its
+      factors: sum_v p^2 = prod_a sum f_a^2).
   Returns:
     (rec f32[B] per sample, pred_joints f32[B, T, K, 3] world metres).
   """
@@ -285,6 +317,12 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
   voxel = jnp.stack([c.reshape(b, t, k) for c in coords], axis=-1)
   sq = sq.reshape(b, t, k)
   volume = float(sizes[0] * sizes[1] * sizes[2])
+  if rec_norm not in REC_NORMS:
+    raise ValueError(f"rec_norm: expected one of {REC_NORMS}, got {rec_norm!r}")
+  if rec_norm == "target":
+    sq = sq / jnp.maximum(jnp.prod(jnp.stack([jnp.sum(f * f, -1) for f in (fx, fy, fz)]), 0), 1e-30)
+    ab = ab.reshape(b, t, k) / jnp.maximum(jnp.prod(jnp.stack([jnp.sum(f, -1) for f in (fx, fy, fz)]), 0), 1e-30)
+    volume = 1.0
   if variant == "paper":
     per_tk = sq / volume
     if m is None:
@@ -388,7 +426,7 @@ def total(pred_joints: jax.Array, target_joints: jax.Array, grid: Grid, *,
     raise ValueError("rec: expected None when the heatmaps are given (the term comes from one or the other)")
   if config.variant == "official":
     terms = official_terms(pred_heatmap, target_heatmap, grid.world_to_voxel(pred_joints),
-                           grid.world_to_voxel(target_joints), mask)
+                           grid.world_to_voxel(target_joints), mask, rec_norm=config.rec_norm)
   else:
     pj, tj = pred_joints, target_joints
     if config.units == "voxels":
@@ -396,7 +434,7 @@ def total(pred_joints: jax.Array, target_joints: jax.Array, grid: Grid, *,
     terms = {"pos": position(pj, tj, mask), "vel": velocity(pj, tj, mask),
              "sk": skeleton(pj, tj, mask), "ori": orientation(pj, tj, mask)}
     if pred_heatmap is not None:
-      terms["rec"] = reconstruction(pred_heatmap, target_heatmap, mask)
+      terms["rec"] = reconstruction(pred_heatmap, target_heatmap, mask, norm=config.rec_norm)
   if rec is not None:
     terms["rec"] = jnp.asarray(rec, jnp.float32)
   weights = {"rec": config.rec_weight, "pos": config.pos_weight, "vel": config.vel_weight,

@@ -22,7 +22,7 @@ from uniinter_jax.train import logging as log_lib
 from uniinter_jax.train import sharding
 from uniinter_jax.train.setup import Setup
 from uniinter_jax.train.state import create_state
-from uniinter_jax.train.step import make_train_step
+from uniinter_jax.train.step import make_train_step, term_gradient_norms
 
 # Rough CPU cost of one paper-scale training sample (fwd + bwd ~ 3 x 4.6 TFLOP, ~100 GFLOP/s).
 PAPER_CPU_SECONDS_PER_SAMPLE = 3 * 4611e9 / 100e9
@@ -125,10 +125,15 @@ def train(config, workdir: str, *, verbose: bool = True) -> dict:
   last_metrics, t_log, n_log = {}, time.perf_counter(), 0
   step = start
   saved_at = latest
+  shares = None
+  if bool(config.train.get("log_grad_shares", False)):
+    shares = jax.jit(lambda st, b: term_gradient_norms(setup, st.params, b, jax.random.fold_in(st.rng, st.step)))
   try:
     with _Stop() as stop:
       while step < end:
         batch = sharding.host_batch_to_global(next(loader), mesh)
+        if shares is not None and (step == 0 or step == end - 1):
+          logger.write(step, {k: float(v) for k, v in jax.device_get(shares(state, batch)).items()})
         state, metrics = p_step(state, batch)
         step += 1
         n_log += 1

@@ -145,7 +145,7 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
     logits = Denoiser(cfg).apply(params, x_t, t, uiv, text, train=train, rngs=rngs, return_logits=True,
                                  channels_last=True)
     rec, pred_joints = losses.fused_heatmap_terms(logits, factors, grid, mask=mask, variant=setup.loss.variant,
-                                                  channels_last=True)
+                                                  channels_last=True, rec_norm=setup.loss.rec_norm)
     sample_loss, terms = jax.vmap(
         lambda pj, tj, m, r: losses.total(pj, tj, grid, mask=m, config=setup.loss, rec=r))(
             pred_joints, joints, mask, rec)
@@ -231,6 +231,30 @@ def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None, 
   new = jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, state)
   metrics["finite"] = finite.astype(jnp.float32)
   return new, metrics
+
+
+def term_gradient_norms(setup: Setup, params, batch: dict, key: jax.Array) -> dict:
+  """Each weighted loss term's own gradient norm and its share of their sum, for one batch.
+
+  {"grad_norm_<term>": ||d(w_term L_term)/d params||, "grad_share_<term>": that norm over the
+  sum of the terms' norms}, with the draws of `train_step` at `key`. One forward pass and a
+  backward pass per term (the diagnostic the loop logs at a run's first and last step).
+  """
+  ids = _sample_ids(batch, None)
+  w = setup.loss
+  weights = {"rec": w.rec_weight, "pos": w.pos_weight, "vel": w.vel_weight, "sk": w.sk_weight, "ori": w.ori_weight}
+  names = [k for k in weights if not (k == "rec" and setup.model.representation != "heatmap")]
+
+  def terms(p):
+    _, metrics = loss_fn(p, setup, batch, key, ids)
+    return jnp.stack([weights[k] * metrics[f"loss_{k}"] for k in names])
+
+  _, vjp = jax.vjp(terms, params)
+  norms = [optax.global_norm(vjp(jax.nn.one_hot(i, len(names)))[0]) for i in range(len(names))]
+  total = jnp.maximum(sum(norms), 1e-30)
+  out = {f"grad_norm_{k}": n for k, n in zip(names, norms)}
+  out.update({f"grad_share_{k}": n / total for k, n in zip(names, norms)})
+  return out
 
 
 def make_train_step(setup: Setup, *, num_microbatches: int = 1) -> Callable:
