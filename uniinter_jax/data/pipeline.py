@@ -157,9 +157,12 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     if not 0 <= start <= L - T:
       raise ValueError(f"{where}: start: expected a frame in [0, {L - T}] for {T} frames of {L}, got {start}")
   elif train and config.random_crop:
-    start = int(rng.integers(0, L - T + 1))
+    last = L - T if sample.max_start is None else min(L - T, int(sample.max_start))
+    start = int(rng.integers(0, last + 1))
   else:
     start = official_start_frame(sample.dataset, L, T)
+    if sample.max_start is not None:
+      start = min(start, int(sample.max_start))
     if not 0 <= start <= L - T:
       raise ValueError(f"{where}: official start frame {start} does not fit {T} frames in {L}")
   sl = slice(start, start + T)

@@ -58,6 +58,8 @@ class Sample:
     SMPL-X vertices, the official two-person data), "surrogate" (capsule
     points around the joints, `uniinter_jax.body.surrogate_points`), or ""
     when the sample has no other human.
+  max_start: the last frame a crop may start at (None: any). The multimodal probes
+    (`data.synthetic.PROBES`) set 0: their modes share a condition only from frame 0.
   """
   joints: np.ndarray
   text: str
@@ -72,6 +74,7 @@ class Sample:
   goal: np.ndarray | None = None
   contact: np.ndarray | None = None
   body_source: str = ""
+  max_start: int | None = None
 
   @property
   def num_frames(self) -> int:
@@ -101,6 +104,8 @@ class Sample:
       v = getattr(self, field)
       if v is not None and np.shape(v) != shape:
         raise ValueError(f"{where}: {field}: expected shape {shape}, got {np.shape(v)}")
+    if self.max_start is not None and not (isinstance(self.max_start, (int, np.integer)) and self.max_start >= 0):
+      raise ValueError(f"{where}: max_start: expected None or an int >= 0, got {self.max_start!r}")
     if self.body_source not in BODY_SOURCES:
       raise ValueError(f"{where}: body_source: expected one of {BODY_SOURCES}, got {self.body_source!r}")
     if self.humans and not self.body_source:

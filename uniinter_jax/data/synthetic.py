@@ -12,6 +12,22 @@ contact. Tasks:
 - "hsi": walk around 1-3 furniture boxes to a floor goal and stop;
 - "compound": carry an object towards a partner standing inside a scene.
 
+Multimodal probes (`PROBES`, the "probe" split): conditions whose ground truth has two
+modes with known probabilities, the same text and the same UIV for every mode:
+
+- hsi: an obstacle straight ahead, passed on the subject's left or right (1/2, 1/2);
+- hoi: a box in front, touched with the left or the right hand (1/2, 1/2);
+- hhi: the partner pushes; the subject steps back or steps aside to its left (1/2, 1/2).
+
+Every mode diverges from the first frame on, and the condition (the scene, object or
+partner, and the first-frame pelvis that frames the grid) is the same for every mode, so
+no window of the sequence gives the mode away. The train and test splits draw a probe
+condition, with a random mode, for a fraction `PROBE_FRACTION` of their samples (a
+separate random stream, so the other samples are unchanged); the probe split holds the
+probe conditions only (`probe_modes(config, task, i)` gives every mode of condition i,
+`ds[i]` one mode drawn at its probability). The rules that tell the modes apart from
+joints are in `uniinter_jax.eval.probes`.
+
 Contact labels: HOI/compound `contact` is "wrist within 0.10 m of an object
 point"; HHI `contact` is "wrist within 0.08 m of a partner body point".
 
@@ -31,7 +47,7 @@ from uniinter_jax.data import _motion as mo
 from uniinter_jax.data.sample import TASKS, Entity, Sample
 from uniinter_jax.eval import metrics
 
-SPLITS = {"train": 0, "test": 1}
+SPLITS = {"train": 0, "test": 1, "probe": 2}
 _TASK_IDS = {t: i for i, t in enumerate(TASKS)}
 
 
@@ -93,6 +109,21 @@ class SyntheticConfig:
     return 64 if split == "train" else 16
 
 
+@dataclasses.dataclass(frozen=True)
+class ProbeSpec:
+  """A multimodal probe: mode names and their probabilities (summing to 1)."""
+  modes: tuple[str, ...]
+  probs: tuple[float, ...]
+
+
+PROBES = {
+    "hsi": ProbeSpec(("left", "right"), (0.5, 0.5)),
+    "hoi": ProbeSpec(("left_hand", "right_hand"), (0.5, 0.5)),
+    "hhi": ProbeSpec(("step_back", "step_aside"), (0.5, 0.5)),
+}
+PROBE_FRACTION = 0.25  # of the train / test samples of a task with a probe
+
+
 class SyntheticDataset:
   """Random-access synthetic samples of one task and split (memoised).
 
@@ -120,14 +151,42 @@ class SyntheticDataset:
       raise IndexError(f"index {i} out of range for {len(self)} samples")
     if i not in self._cache:
       ss = np.random.SeedSequence([int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], i])
-      gen = _GENERATORS[self.task]
-      s = gen(np.random.default_rng(ss), self.config)
+      coin = np.random.default_rng(np.random.SeedSequence(
+          [int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], i, 1]))
+      probe = self.task in PROBES and (self.split == "probe" or coin.uniform() < PROBE_FRACTION)
+      if probe:
+        spec = PROBES[self.task]
+        mode = int(coin.choice(len(spec.modes), p=spec.probs))
+        s = _PROBE_GENERATORS[self.task](np.random.default_rng(ss), self.config, mode)
+      else:
+        s = _GENERATORS[self.task](np.random.default_rng(ss), self.config)
       self._cache[i] = dataclasses.replace(s, name=f"{self.task}_{self.split}_{i:05d}").validate()
     return self._cache[i]
+
+  def probe_mode(self, i: int) -> int | None:
+    """The mode index of sample i when it is a probe condition, else None."""
+    coin = np.random.default_rng(np.random.SeedSequence(
+        [int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], int(i), 1]))
+    if self.task not in PROBES or not (self.split == "probe" or coin.uniform() < PROBE_FRACTION):
+      return None
+    spec = PROBES[self.task]
+    return int(coin.choice(len(spec.modes), p=spec.probs))
 
   def __iter__(self):
     for i in range(len(self)):
       yield self[i]
+
+
+def probe_modes(config: SyntheticConfig | None, task: str, i: int) -> tuple[Sample, ...]:
+  """Every mode of probe condition i of `task` (the probe split's condition i), in the order
+  of `PROBES[task].modes`: the same text and entities, different motions."""
+  config = SyntheticConfig() if config is None else config
+  if task not in PROBES:
+    raise ValueError(f"task: expected one of {tuple(PROBES)} (the tasks with a probe), got {task!r}")
+  ss = np.random.SeedSequence([int(config.seed), SPLITS["probe"], _TASK_IDS[task], int(i)])
+  return tuple(dataclasses.replace(_PROBE_GENERATORS[task](np.random.default_rng(ss), config, m),
+                                   name=f"{task}_probe_{int(i):05d}_{name}").validate()
+               for m, name in enumerate(PROBES[task].modes))
 
 
 def make_datasets(config: SyntheticConfig | None = None, split: str = "train") -> dict[str, SyntheticDataset]:
@@ -666,5 +725,91 @@ def _gen_compound(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
                 partner_joints=pj.astype(np.float32), subject_body=body_points(joints, cfg.human_points, rng),
                 contact=_contact(joints, obj), body_source="surrogate")
 
+
+# --------------------------------------------------------------------------- probes
+
+def _probe_hsi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sample:
+  """An obstacle centred on the way to the goal, passed on the left (mode 0) or right (1)."""
+  T = cfg.num_frames
+  scale, speed = _subject_scale_speed(rng)
+  start, yaw0 = _subject_start(rng)
+  fwd = np.array([np.sin(yaw0), np.cos(yaw0)])
+  left = np.array([np.cos(yaw0), -np.sin(yaw0)])  # the subject's left (+x when facing +z)
+  name, (w, h, d) = str(rng.choice(["table", "chair"])), (rng.uniform(0.4, 0.6), rng.uniform(0.45, 0.75),
+                                                          rng.uniform(0.3, 0.45))
+  ahead = rng.uniform(0.6, 0.75)
+  c = start + fwd * (ahead + d / 2)
+  # square footprint, axis-aligned in the subject's frame: equal detours on both sides
+  box = _Box(float(c[0]), float(c[1]), max(w, d) / 2, max(w, d) / 2, h, name)
+  goal = start + fwd * rng.uniform(1.7, 1.9)
+  side = 1.0 if mode == 0 else -1.0
+  r = max(w, d) / 2 + 0.35
+  plan = mo.Plan.standing(T, start, yaw0)
+  mo.walk(plan, [start, start + fwd * 0.25 + left * side * 0.2 * r, c + left * side * r, goal], 0, speed)
+  joints = mo.forward_kinematics(plan, scale)
+  scene = _scene_points([box], cfg.scene_points, rng)
+  goal3 = np.array([goal[0], 0.0, goal[1]], np.float32)
+  return Sample(joints=joints.astype(np.float32), text=f"a person walks around the {name} to a spot beyond it and stops",
+                task="hsi", dataset="synthetic", name="", scenes=(Entity(scene, name="scene"),), goal=goal3, max_start=0)
+
+
+def _probe_hoi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sample:
+  """A box in front of a standing subject, touched with the left (mode 0) or right (1) hand."""
+  T = cfg.num_frames
+  scale, _ = _subject_scale_speed(rng)
+  start, yaw0 = _subject_start(rng)
+  fwd = np.array([np.sin(yaw0), np.cos(yaw0)])
+  wd, hgt = rng.uniform(0.3, 0.4), rng.uniform(0.8, 0.95) * scale
+  local = _mesh_points(_box_mesh((wd, hgt, wd), (0.0, hgt / 2, 0.0)), cfg.object_points, rng)
+  obj_xz = start + fwd * (0.38 * scale + wd / 2)
+  obj = _world(obj_xz, yaw0, local)
+  plan = mo.Plan.standing(T, start, yaw0)
+  joints = mo.forward_kinematics(plan, scale)
+  side = 0 if mode == 0 else 1
+  off = (0.08 if side == 0 else -0.08)
+  # the top face of the box, a little to the chosen hand's side, reached from frame 1 to 13
+  target = _world(obj_xz, yaw0, np.array([off, hgt + 0.03, -0.02]))
+  t0 = int(rng.integers(0, 3))
+  joints = mo.arm_ik(joints, side, np.broadcast_to(target, (T, 3)), mo.ramp(T, t0, t0 + 12), plan.yaw)
+  objs = np.broadcast_to(obj, (T,) + obj.shape).astype(np.float32)
+  return Sample(joints=joints.astype(np.float32), text="a person reaches out and touches the box with one hand",
+                task="hoi", dataset="synthetic", name="", objects=(Entity(objs, name="box"),),
+                contact=_contact(joints, objs), max_start=0)
+
+
+def _probe_hhi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sample:
+  """The partner pushes; the subject steps back (mode 0) or steps aside to its left (1)."""
+  T = cfg.num_frames
+  scale, speed = _subject_scale_speed(rng)
+  p_scale, _ = _subject_scale_speed(rng)
+  start, yaw0 = _subject_start(rng)
+  fwd = np.array([np.sin(yaw0), np.cos(yaw0)])
+  left = np.array([np.cos(yaw0), -np.sin(yaw0)])
+  gap = 0.5 * 0.5 * (scale + p_scale)
+  par_start = start + fwd * (gap + 0.15)
+  par = mo.Plan.standing(T, par_start, yaw0 + np.pi)
+  mo.walk(par, [par_start, start + fwd * gap], 0, 0.8)
+  sub = mo.Plan.standing(T, start, yaw0)
+  dist = rng.uniform(0.5, 0.7)
+  t_b = int(rng.integers(2, 4))
+  if mode == 0:
+    mo.walk(sub, [start, start - fwd * dist], t_b, 1.2 * speed, backward=True)
+  else:
+    mo.walk(sub, [start, start + left * 0.5 * dist, start + left * dist - fwd * 0.1], t_b, 1.2 * speed)
+  w = mo.ramp(T, 0, 4) * (1 - mo.ramp(T, t_b + 8, t_b + 16))
+  chest = 1.25 * p_scale
+  pj = mo.forward_kinematics(par, p_scale)
+  for side in (0, 1):
+    loc = np.array([0.15 if side == 0 else -0.15, chest, 0.42 * p_scale])
+    pj = mo.arm_ik(pj, side, _world(par.root_xz, par.yaw, np.broadcast_to(loc, (T, 3))), w, par.yaw)
+  joints = mo.forward_kinematics(sub, scale)
+  partner = body_points(pj, cfg.human_points, rng)
+  return Sample(joints=joints.astype(np.float32), text="a person pushes the other, who gets out of the way",
+                task="hhi", dataset="synthetic", name="", humans=(Entity(partner, name="partner"),),
+                partner_joints=pj.astype(np.float32), subject_body=body_points(joints, cfg.human_points, rng),
+                contact=_contact(joints, partner, 0.08), body_source="surrogate", max_start=0)
+
+
+_PROBE_GENERATORS = {"hsi": _probe_hsi, "hoi": _probe_hoi, "hhi": _probe_hhi}
 
 _GENERATORS = {"hoi": _gen_hoi, "hhi": _gen_hhi, "hsi": _gen_hsi, "compound": _gen_compound}

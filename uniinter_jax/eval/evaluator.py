@@ -41,7 +41,7 @@ import optax
 
 from uniinter_jax import skeleton as sk
 
-VERSION = 1  # bump when features, architecture, labels or training data change meaning
+VERSION = 2  # bump when features, architecture, labels or training data change meaning
 
 METADATA_FILE = "metadata.json"
 PARAMS_DIR = "params"
@@ -60,11 +60,13 @@ _NOUN = r"[a-z]+"
 ACTION_TEMPLATES: tuple[tuple[str, str, str], ...] = (
     # (task, caption regex, class)
     ("hoi", rf"a person walks to the {_NOUN}, picks it up and carries it", "carry_object"),
+    ("hoi", rf"a person reaches out and touches the {_NOUN} with one hand", "touch_object"),
     ("compound", rf"a person picks up the {_NOUN} and carries it past the {_NOUN} to another person",
      "carry_to_person"),
     ("hhi", r"two people walk up to each other and shake hands", "shake_hands"),
     ("hhi", r"a person walks up and pushes the other, who steps back", "pushed_step_back"),
     ("hhi", r"a person approaches and the other waves at them", "wave"),
+    ("hhi", r"a person pushes the other, who gets out of the way", "pushed_get_away"),
     ("hhi", r"two people walk past each other", "walk_past_person"),
     ("hsi", rf"a person walks around the {_NOUN} to a spot beyond it and stops", "walk_around_furniture"),
     ("hsi", rf"a person walks past the {_NOUN} to a spot on the floor and stops", "walk_past_furniture"),

@@ -1,0 +1,133 @@
+"""Is the trained denoiser generative? Probe coverage, diversity, noise sensitivity and the
+teacher-forced reconstruction curve of a `generate.Generator` (docs/results.md).
+
+  teacher_forced(gen, batch, ts, key)      error of x0_hat(q_sample(x0, t)) against x0, per t
+  sensitivity(gen, batch, ts, key)         `probes.noise_sensitivity` per t (cm)
+  probe_coverage(gen, task, ...)           modes of S samples per probe condition, diversity
+
+Everything runs at the conditions of a prepared batch (`Generator.prepare`), in the grid frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from uniinter_jax import diffusion, heatmap
+from uniinter_jax.data import pipeline
+from uniinter_jax.data import synthetic as sy
+from uniinter_jax.eval import probes
+from uniinter_jax.models import make_denoise_fn
+
+
+def _x0(gen, joints: jax.Array) -> jax.Array:
+  """Diffusion-space x0 of grid-frame joints f32[B, T, K, 3] under the run's settings."""
+  s = gen.setup
+  if s.model.representation == "heatmap":
+    return diffusion.heatmap_to_diffusion(heatmap.gaussian_heatmap(joints, gen.grid, s.sigma, eps=s.heatmap_eps),
+                                          s.target_scale)
+  return diffusion.normalize_voxel_coords(gen.grid.world_to_voxel(joints), gen.grid.shape)
+
+
+def _decode(gen, x0_hat: jax.Array) -> jax.Array:
+  s = gen.setup
+  if s.model.representation == "heatmap":
+    return heatmap.decode(diffusion.diffusion_to_heatmap(x0_hat, s.target_scale), gen.grid)
+  return gen.grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0_hat, gen.grid.shape))
+
+
+def predictor(gen, batch: dict):
+  """predict_joints(x_t f32[B, ...], t int32[B]) -> grid-frame joints f32[B, T, K, 3] at the
+  batch's conditions (jitted; no guidance)."""
+  arrays = {k: jnp.asarray(v) for k, v in batch.items() if k in pipeline.ARRAY_KEYS}
+  text = jnp.asarray(batch["text_features"], jnp.float32)
+
+  @jax.jit
+  def run(variables, x_t, t):
+    uiv = pipeline.model_inputs(gen.grid, arrays)["uiv"]
+    fn = make_denoise_fn(gen.model, variables, uiv, text, target_scale=gen.setup.target_scale)
+    return _decode(gen, fn(x_t, t, jnp.ones((x_t.shape[0],), bool)))
+
+  return lambda x_t, t: run(gen.variables, x_t, t)
+
+
+def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
+  """Teacher-forced reconstruction error against t.
+
+  For each t: x_t = q_sample(x0, t, eps) from the batch's ground truth, decoded x0_hat
+  against the ground-truth joints, over the valid (in-grid) joints.
+  Returns {t: {"voxels": mean error in voxel units (the grid's anisotropic voxels),
+  "cm": mean error in cm}}.
+  """
+  predict = predictor(gen, batch)
+  joints = jnp.asarray(batch["joints"], jnp.float32)
+  mask = np.asarray(gen.grid.contains(joints))
+  x0 = _x0(gen, joints)
+  out = {}
+  for i, t in enumerate(ts):
+    tb = jnp.full((joints.shape[0],), int(t), jnp.int32)
+    x_t = diffusion.q_sample(gen.setup.schedule, x0, tb, jax.random.normal(jax.random.fold_in(key, i), x0.shape))
+    pred = predict(x_t, tb)
+    dv = np.linalg.norm(np.asarray(gen.grid.world_to_voxel(pred) - gen.grid.world_to_voxel(joints)), axis=-1)
+    dm = np.linalg.norm(np.asarray(pred - joints), axis=-1)
+    out[int(t)] = {"voxels": float(dv[mask].mean()), "cm": float(dm[mask].mean() * 100.0)}
+  return out
+
+
+def sensitivity(gen, batch: dict, ts: Sequence[int], key: jax.Array, num_pairs: int = 2) -> dict:
+  """{t: `probes.noise_sensitivity` in cm} at the batch's conditions and ground truth."""
+  predict = predictor(gen, batch)
+  x0 = _x0(gen, jnp.asarray(batch["joints"], jnp.float32))
+  return {int(t): float(probes.noise_sensitivity(predict, x0, int(t), jax.random.fold_in(key, i),
+                                                 gen.setup.schedule, num_pairs)) * 100.0
+          for i, t in enumerate(ts)}
+
+
+def _pairwise_cm(x: np.ndarray) -> float:
+  """Mean per-joint distance (cm) over all pairs i < j of motions x f[S, T, K, 3]."""
+  s = x.shape[0]
+  d = [np.linalg.norm(x[i] - x[j], axis=-1).mean() for i in range(s) for j in range(i + 1, s)]
+  return float(np.mean(d) * 100.0) if d else 0.0
+
+
+def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int = 20, num_steps: int = 10,
+                   key: jax.Array, guidance_weight=None, eta: float = 0.0) -> dict:
+  """Samples `num_samples` motions for each of the first `num_conditions` probe conditions of
+  `task` (synthetic probe split, window from frame 0, the probe's own subject) and scores them.
+
+  Returns {"modes": names, "probs": the data's probabilities, "fractions": mean over conditions
+  of each mode's fraction, "min_fraction": the smallest fraction of any mode in any condition,
+  "nearest_mode_cm": mean distance to the nearest ground-truth mode, "sample_diversity_cm":
+  mean pairwise distance of a condition's samples, "data_diversity_cm": the same expectation
+  for two independent ground-truth draws (sum_{i != j} p_i p_j d_ij), "per_condition": [...]}.
+  """
+  spec = sy.PROBES[task]
+  cfg = sy.SyntheticConfig(num_frames=max(40, int(gen.config.data.get("synthetic_frames", 60))),
+                           seed=int(gen.config.data.get("synthetic_seed", 0)))
+  conds = [sy.probe_modes(cfg, task, i) for i in range(int(num_conditions))]
+  pc = dataclasses.replace(gen.pipeline_config, test_second_subject=False)
+  items = [pipeline.prepare(m[0], pc, None, train=False, start=0) for m in conds]
+  batch = pipeline.collate(items)
+  batch["text_features"] = gen.text.get(batch["text"])
+  samples = gen.to_world(gen.sample(batch, key, num_samples=num_samples, num_steps=num_steps,
+                                    guidance_weight=guidance_weight, eta=eta), batch)
+  per = []
+  for modes, x in zip(conds, samples):
+    cov = probes.mode_coverage(task, x, modes)
+    T = x.shape[1]
+    gts = [np.asarray(m.joints[:T], np.float64) for m in modes]
+    data_div = sum(spec.probs[i] * spec.probs[j] * np.linalg.norm(gts[i] - gts[j], axis=-1).mean() * 100.0
+                   for i in range(len(gts)) for j in range(len(gts)) if i != j)
+    # two independent draws: the pair (i, j) and (j, i) both count; divide by P(i != j) + P(i = j) = 1
+    per.append({"fractions": cov["fractions"].tolist(), "nearest_mode_cm": cov["nearest_mode_cm"],
+                "sample_diversity_cm": _pairwise_cm(x), "data_diversity_cm": float(data_div)})
+  fr = np.array([p["fractions"] for p in per])
+  return {"modes": list(spec.modes), "probs": list(spec.probs), "fractions": fr.mean(0).tolist(),
+          "min_fraction": float(fr.min()),
+          "nearest_mode_cm": float(np.mean([p["nearest_mode_cm"] for p in per])),
+          "sample_diversity_cm": float(np.mean([p["sample_diversity_cm"] for p in per])),
+          "data_diversity_cm": float(np.mean([p["data_diversity_cm"] for p in per])),
+          "per_condition": per}
