@@ -11,19 +11,21 @@ by all channels, and returns the logits that channel's evidence gives and how mu
 the U-Net keeps:
 
     z_c    = (w_x * w_y * w_z)(x_t[c]) / rms_voxels(...)       separable filter, started at the identity
-    skip_c = g(t) * gate_c * log(relu(z_c - KAPPA) + FLOOR)
+    skip_c = gate_c * max(g(t) * log(z_c - KAPPA), log FLOOR)   (log FLOOR where z_c <= KAPPA)
     gate_c = clip((max_voxels z_c - GATE_LO) / (GATE_HI - GATE_LO), 0, 1)   (no gradient)
     logits = (1 - gate_c) * unet_c + skip_c
 
 In noise units (z is normalised by its rms, which bounds the noise's std from above) only
 voxels KAPPA = 3 rms above zero count as evidence: a Gaussian blob thresholded that way stays
-symmetric about the joint, so softmax(log(relu(z - KAPPA))) decodes the joint to sub-voxel
-precision while pure noise adds nothing but the constant FLOOR. The gate measures that
+symmetric about the joint, so softmax(log(z - KAPPA)) decodes the joint to sub-voxel precision,
+while every other voxel sits at the constant log FLOOR (1e-5; 4096 of them weigh 0.04 against
+a blob's ~100), noise included. The exponent g(t) only shapes the blob (g < 1 widens it towards
+the target's width): the floor does not move with it, so widening never lets the background's
+mass pull the decoded joint towards the grid's centre. The gate measures that
 evidence by the channel's peak: the max of 4096 unit normals is about 3.6, a joint at small t
 stands 15-45 rms high; from GATE_LO = 5 to GATE_HI = 10 the channel's logits pass from the
 U-Net (the prior, what the conditions and the other joints say) to the joint's own evidence.
-g(t) >= 0 is a learnt factor (a small MLP of the step's sinusoidal features, softplus,
-started at 1). Everything is scale-free: the same path works at any target scale and grid.
+g(t) > 0 is learnt (a small MLP of the step's sinusoidal features, softplus, started at 1). Everything is scale-free: the same path works at any target scale and grid.
 On a 16^3 grid with the calibrated scale it decodes joints from x_t to 0.03 / 0.05 / 0.09
 voxel at t = 1 / 5 / 10 before any training (docs/model.md).
 
@@ -99,5 +101,8 @@ class JointwiseSkip(nn.Module):
     z = z / rms
     gate = jax.lax.stop_gradient(
         jnp.clip((jnp.max(z, axis=(1, 2, 3), keepdims=True) - GATE_LO) / (GATE_HI - GATE_LO), 0.0, 1.0))
-    skip = g[:, None, None, None, :] * gate * jnp.log(jax.nn.relu(z - KAPPA) + FLOOR)
+    log_floor = float(np.log(FLOOR))
+    core = g[:, None, None, None, :] * jnp.log(jnp.maximum(z - KAPPA, 1e-30))
+    evidence = jnp.maximum(jnp.where(z > KAPPA, core, log_floor), log_floor)
+    skip = gate * evidence
     return skip, 1.0 - gate
