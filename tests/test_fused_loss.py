@@ -105,7 +105,7 @@ def test_conv3d_matmul_validates():
 
 
 def test_denoiser_matmul_conv_and_channels_last():
-  cfg = get_preset("tiny", num_frames=4)
+  cfg = get_preset("tiny", num_frames=4, conv_impl="xla", attention_impl="xla")  # the faithful path
   fast = cfg.replace(conv_impl="matmul", attention_impl="chunked", attention_chunk_size=24)
   variables = init_params(cfg, jax.random.key(0))
   b, shape = 2, cfg.grid_shape

@@ -13,8 +13,8 @@ jits it with the state donated, and reports
     (`_measure.peak_growth_bytes`, peak reset first) and the worker's whole-process peak;
   * time per step: min / median of --steps further calls (--faithful-steps for faithful).
 Variants:
-  faithful   the defaults: float32, attention 'auto' (full N x N), XLA convolutions, dense
-             targets and softmax volumes in the loss, no remat.
+  faithful   float32, attention_impl='xla' (full N x N), conv_impl='xla', dense targets and
+             softmax volumes in the loss (loss.fused=False), no remat.
   optimised  conv_impl='matmul', attention_impl='chunked' (128-query blocks),
              LossConfig(fused=True), and the
              gradient taken one sample at a time (`train_step(..., num_microbatches=batch)`;
@@ -57,7 +57,7 @@ def build(variant: str, batch: int, remat: bool = False):
   from uniinter_jax.models import get_preset
   from uniinter_jax.train import Setup
   config = base.get_config("unified", "paper")
-  overrides = {}
+  overrides = dict(conv_impl="xla", attention_impl="xla")  # the faithful reference path
   if variant == "optimised":
     overrides = dict(conv_impl="matmul", attention_impl="chunked", attention_chunk_size=OPTIMISED_CHUNK,
                      remat=remat)
@@ -68,8 +68,7 @@ def build(variant: str, batch: int, remat: bool = False):
   config.train.batch_size = batch
   config.data.text_encoder = "hash"
   setup = Setup.from_config(config)
-  if variant == "optimised":
-    setup = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True))
+  setup = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=variant == "optimised"))
   return setup, config
 
 

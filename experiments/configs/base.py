@@ -11,11 +11,18 @@ from __future__ import annotations
 import dataclasses
 
 import ml_collections
+from ml_collections import config_dict
 
 from uniinter_jax.models import get_preset
 
 SCALES = ("tiny", "small", "paper")
 TASK_MIX = {"hoi": ("hoi",), "hhi": ("hhi",), "hsi": ("hsi",), "unified": ("hoi", "hhi", "hsi")}
+
+
+def _auto(value="auto"):
+  """A field that holds 'auto' or a concrete value of another type (bool, int), from the
+  command line (`--config.loss.fused=false`) or in code (`c.loss.fused = False`)."""
+  return config_dict.FieldReference(value, field_type=object)
 
 
 def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.ConfigDict:
@@ -32,9 +39,12 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.scale = scale
   c.seed = 0
 
-  # Model: every ModelConfig field (so any can be overridden from the command line).
+  # Model: every ModelConfig field (so any can be overridden from the command line). The
+  # implementation switches conv_impl, attention_impl and attention_chunk_size default to
+  # 'auto' (the backend's choice, `ModelConfig.resolved`); 'xla' / 'xla' is the faithful path.
   model = get_preset(scale)
   c.model = ml_collections.ConfigDict(dataclasses.asdict(model))
+  c.model.attention_chunk_size = _auto(model.attention_chunk_size)  # 'auto' or an int
 
   c.diffusion = ml_collections.ConfigDict()
   c.diffusion.schedule = "cosine"
@@ -53,7 +63,9 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.loss.vel_weight = 0.1
   c.loss.sk_weight = 0.1
   c.loss.ori_weight = 1.0
-  c.loss.fused = False  # True: the heatmap terms from the logits and the target's 1-D factors (docs/benchmarks.md)
+  # 'auto' (the backend's choice: True everywhere) | true: the heatmap terms from the logits and
+  # the target's 1-D factors | false: the dense reference (docs/benchmarks.md)
+  c.loss.fused = _auto()
 
   c.optim = ml_collections.ConfigDict()
   c.optim.lr = 3e-5
@@ -73,7 +85,9 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.train.log_every = 100
   c.train.stop_at = 0  # > 0: stop (with a checkpoint) at this step, e.g. to test resume
   c.train.async_checkpoints = False
-  c.train.num_microbatches = 1  # > 1: accumulate the gradient over slices of the local batch (less memory)
+  # > 1: accumulate the gradient over slices of the batch (less memory); 'auto': one sample at a
+  # time on CPU when a sample's motion volume is >= 100 MB (paper grids), else 1
+  c.train.num_microbatches = _auto()
 
   c.data = ml_collections.ConfigDict()
   c.data.root = ""  # empty: $UNIINTER_DATA or the synthetic benchmark

@@ -12,10 +12,15 @@ from uniinter_jax.train.setup import Setup
 def test_loss_fused_from_config(variant):
   c = small_config()
   c.loss.variant = variant
+  assert c.loss.fused == "auto" and Setup.from_config(c).loss.fused  # 'auto': fused on every backend
+  c.loss.fused = False  # the dense reference stays selectable
   assert not Setup.from_config(c).loss.fused
   c.loss.fused = True
   loss = Setup.from_config(c).loss
   assert loss.fused and loss.variant == variant
+  c.loss.fused = "sometimes"
+  with pytest.raises(ValueError, match="config.loss.fused: expected true, false or 'auto', got 'sometimes'"):
+    Setup.from_config(c)
 
 
 def test_num_microbatches_reaches_the_step(tmp_path):

@@ -23,6 +23,27 @@ REPRESENTATIONS = ("heatmap", "regression")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked")
 CONV_IMPLS = ("xla", "matmul")
+AUTO = "auto"
+# What `ModelConfig.resolved` picks for the 'auto' implementation switches, by
+# `jax.default_backend()`. None of them changes the function the model computes (same
+# parameters, same values to float rounding; tests/models/test_auto.py). CPU: the im2col /
+# shift-sum GEMM convolutions (several times faster than XLA's CPU convolution, see
+# docs/benchmarks.md) and 128-query attention blocks (a [128, 13,824] f32 score block, 7 MB,
+# stays in a 32 MB L3; 1,024-query blocks made the 24^3 attention 2.4x slower). Accelerators:
+# XLA's convolutions (cuDNN on GPU) and 2,048-query blocks (few, large blocks keep the
+# device busy; never the full N x N matrix).
+AUTO_CHOICES = {
+    "cpu": {"conv_impl": "matmul", "attention_impl": "chunked", "attention_chunk_size": 128},
+    "accelerator": {"conv_impl": "xla", "attention_impl": "chunked", "attention_chunk_size": 2048},
+}
+
+
+def auto_choices(backend: str | None = None) -> dict:
+  """The concrete values of the 'auto' switches on `backend` (default `jax.default_backend()`)."""
+  if backend is None:
+    import jax
+    backend = jax.default_backend()
+  return dict(AUTO_CHOICES["cpu" if backend == "cpu" else "accelerator"])
 
 
 def _ceil_half(n: int) -> int:
@@ -59,12 +80,18 @@ class ModelConfig:
     regression_hidden: hidden width of the regression head's MLP.
     dtype: compute dtype, 'float32' or 'bfloat16' (params, norms and softmax stay float32).
     remat: rematerialise each residual / attention block in the backward pass.
-    attention_impl: 'auto' (jax.nn.dot_product_attention picks), 'xla', 'cudnn' or
+    attention_impl: 'auto' (default: the backend's choice, see `AUTO_CHOICES`; 'chunked' on
+      every backend today), 'xla' (the full N x N matrix: the faithful reference), 'cudnn' or
       'chunked' (query-blocked, never materialises the N x N matrix, remat per block).
-    attention_chunk_size: query block length for 'chunked'.
-    conv_impl: how every 3-D convolution runs: 'xla' (default, `lax.conv_general_dilated`) or
-      'matmul' (`layers.conv3d_matmul`: im2col or shift-sum around one GEMM; same parameters,
-      same result to float rounding; several times faster on XLA's CPU backend).
+    attention_chunk_size: query block length for 'chunked', or 'auto' (default: 128 on CPU,
+      2,048 elsewhere).
+    conv_impl: how every 3-D convolution runs: 'auto' (default: 'matmul' on CPU, 'xla'
+      elsewhere), 'xla' (`lax.conv_general_dilated`: the faithful reference) or 'matmul'
+      (`layers.conv3d_matmul`: im2col or shift-sum around one GEMM; same parameters, same
+      result to float rounding; several times faster on XLA's CPU backend).
+    The 'auto' values are resolved by `resolved()` (the Denoiser does it when built, the
+    training setup when it reads the config, so the run's log shows the choice); none of
+    these three enters a checkpoint's fingerprint.
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
@@ -87,8 +114,8 @@ class ModelConfig:
   dtype: str = "float32"
   remat: bool = False
   attention_impl: str = "auto"
-  attention_chunk_size: int = 1024
-  conv_impl: str = "xla"
+  attention_chunk_size: int | str = AUTO
+  conv_impl: str = AUTO
 
   def __post_init__(self):
     # Normalise list-valued fields (e.g. from ml_collections) to tuples so the config hashes.
@@ -99,7 +126,28 @@ class ModelConfig:
           object.__setattr__(self, name, tuple(int(v) for v in value))
         except TypeError as e:
           raise ValueError(f"ModelConfig.{name}: expected a sequence of ints, got {value!r}") from e
+    # An ml_collections override of the 'auto' string arrives as a string ("128").
+    chunk = self.attention_chunk_size
+    if isinstance(chunk, str) and chunk != AUTO:
+      try:
+        object.__setattr__(self, "attention_chunk_size", int(chunk))
+      except ValueError as e:
+        raise ValueError(f"ModelConfig.attention_chunk_size: expected a positive int or {AUTO!r}, "
+                         f"got {chunk!r}") from e
     self._validate()
+
+  @property
+  def is_resolved(self) -> bool:
+    """True when no implementation switch is 'auto'."""
+    return AUTO not in (self.conv_impl, self.attention_impl, self.attention_chunk_size)
+
+  def resolved(self, backend: str | None = None) -> "ModelConfig":
+    """A copy with every 'auto' switch replaced by `auto_choices(backend)`'s value (explicit
+    values are kept). Deterministic: a function of the backend name only."""
+    if self.is_resolved:
+      return self
+    choices = auto_choices(backend)
+    return dataclasses.replace(self, **{k: v for k, v in choices.items() if getattr(self, k) == AUTO})
 
   # ------------------------------------------------------------------ derived quantities
   @property
@@ -154,8 +202,11 @@ class ModelConfig:
 
     if len(self.grid_shape) != 3 or any(n < 1 for n in self.grid_shape):
       fail("grid_shape", "3 positive ints (X, Y, Z)", self.grid_shape)
+    if self.attention_chunk_size != AUTO and (isinstance(self.attention_chunk_size, bool) or not isinstance(
+        self.attention_chunk_size, int) or self.attention_chunk_size < 1):
+      fail("attention_chunk_size", f"a positive int or {AUTO!r}", self.attention_chunk_size)
     for name in ("num_frames", "num_joints", "time_dim", "text_dim", "num_heads", "num_groups",
-                 "cond_kernel", "attention_chunk_size", "regression_hidden"):
+                 "cond_kernel", "regression_hidden"):
       if int(getattr(self, name)) < 1:
         fail(name, "a positive int", getattr(self, name))
     if self.time_dim % 2 or self.time_dim < 4:
@@ -179,8 +230,8 @@ class ModelConfig:
       fail("dtype", f"one of {DTYPES}", self.dtype)
     if self.attention_impl not in ATTENTION_IMPLS:
       fail("attention_impl", f"one of {ATTENTION_IMPLS}", self.attention_impl)
-    if self.conv_impl not in CONV_IMPLS:
-      fail("conv_impl", f"one of {CONV_IMPLS}", self.conv_impl)
+    if self.conv_impl not in CONV_IMPLS + (AUTO,):
+      fail("conv_impl", f"one of {CONV_IMPLS + (AUTO,)}", self.conv_impl)
     if not 0.0 <= self.dropout < 1.0:
       fail("dropout", "a rate in [0, 1)", self.dropout)
     factor = 2 ** num_levels

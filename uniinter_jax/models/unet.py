@@ -66,6 +66,13 @@ class Denoiser(nn.Module):
   """
   config: ModelConfig
 
+  def __post_init__(self):
+    # The config's 'auto' implementation switches become the backend's choice here, once
+    # (`ModelConfig.resolved`); the parameters do not depend on them.
+    if isinstance(self.config, ModelConfig) and not self.config.is_resolved:
+      object.__setattr__(self, "config", self.config.resolved())
+    super().__post_init__()
+
   def check_inputs(self, x_t, t, uiv, text, channels_last: bool = False) -> None:
     """Raise ValueError naming the first argument whose shape disagrees with the config."""
     cfg = self.config

@@ -19,6 +19,7 @@ from uniinter_jax.models import count_params
 from uniinter_jax.train import checkpoint as ckpt_lib
 from uniinter_jax.train import data as data_lib
 from uniinter_jax.train import logging as log_lib
+from uniinter_jax.train import setup as setup_lib
 from uniinter_jax.train import sharding
 from uniinter_jax.train.setup import Setup
 from uniinter_jax.train.state import create_state
@@ -117,7 +118,13 @@ def train(config, workdir: str, *, verbose: bool = True) -> dict:
        f"{mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
        f"{config.train.batch_size}, steps {start} -> {end}")
 
-  step_fn = make_train_step(setup, num_microbatches=int(config.train.get("num_microbatches", 1)))
+  impl = setup_lib.implementation(config)
+  _say("implementation (backend {backend}; 'auto' resolved): conv {conv_impl}, attention {attention_impl} "
+       "(query blocks {attention_chunk_size}), fused loss {loss_fused}, micro-batches {num_microbatches}".format(**impl))
+  if jax.process_index() == 0:
+    with open(os.path.join(workdir, "implementation.json"), "w") as f:
+      json.dump(impl, f, indent=2)
+  step_fn = make_train_step(setup, num_microbatches=impl["num_microbatches"])
   p_step = jax.jit(step_fn, in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
   logger = log_lib.MetricsLogger(workdir, enabled=(jax.process_index() == 0))
   progress = log_lib.Progress(num_steps, start, enabled=verbose and jax.process_index() == 0)

@@ -29,9 +29,79 @@ def _get(config, dotted: str, default=None):
 
 
 def model_config(config) -> ModelConfig:
-  """ModelConfig from `config.model` (every field of the dataclass)."""
+  """ModelConfig from `config.model` (every field of the dataclass), 'auto' switches kept."""
   values = config.model.to_dict() if hasattr(config.model, "to_dict") else dict(config.model)
   return ModelConfig.from_dict(values)
+
+
+AUTO = "auto"
+# num_microbatches='auto' on CPU: one sample per micro-batch once one sample's motion volume
+# (T * K * X * Y * Z float32) reaches this size. The step's peak holds a few such volumes per
+# sample in flight (x_t, the softmax, dlogits: docs/benchmarks.md); at paper_w16 (389 MB per
+# sample) per-sample micro-batches keep the batch-2 step near 2.4 GB instead of ~5 GB and are
+# no slower on 2 cores. The tiny and small presets (6 MB, 12 MB) stay at one micro-batch.
+MICROBATCH_VOLUME_BYTES = 100e6
+
+
+def _parse_bool_or_auto(name: str, value):
+  if isinstance(value, bool):
+    return value
+  if isinstance(value, str) and value.strip().lower() in ("auto", "true", "false", "1", "0"):
+    v = value.strip().lower()
+    return AUTO if v == "auto" else v in ("true", "1")
+  if isinstance(value, int) and value in (0, 1):
+    return bool(value)
+  raise ValueError(f"{name}: expected true, false or 'auto', got {value!r}")
+
+
+def fused_loss(config, backend: str | None = None) -> bool:
+  """config.loss.fused resolved: 'auto' -> True on every backend (the heatmap terms and the
+  noising from the target's 1-D factors: same loss to float rounding, far less memory; see
+  `LossConfig.fused`). A missing field means False (configs written before it existed)."""
+  del backend  # the same choice everywhere today; the argument keeps the call sites explicit
+  value = _parse_bool_or_auto("config.loss.fused", config.loss.get("fused", False))
+  return True if value == AUTO else value
+
+
+def num_microbatches(config, model: ModelConfig | None = None, backend: str | None = None) -> int:
+  """config.train.num_microbatches resolved: an int >= 1 as given; 'auto' -> on CPU, the
+  global batch size (one sample at a time) when one sample's motion volume is at least
+  `MICROBATCH_VOLUME_BYTES`, else 1; on accelerators 1."""
+  value = config.train.get("num_microbatches", 1)
+  if isinstance(value, str) and value.strip().lower() == AUTO:
+    if backend is None:
+      import jax
+      backend = jax.default_backend()
+    model = (model or model_config(config)).resolved(backend)
+    volume = 4 * model.motion_channels * int(np.prod(model.grid_shape))
+    per_sample = backend == "cpu" and model.representation == "heatmap" and volume >= MICROBATCH_VOLUME_BYTES
+    return int(config.train.batch_size) if per_sample else 1
+  try:
+    n = int(value) if not isinstance(value, bool) else 0
+  except (TypeError, ValueError):
+    n = 0
+  if n < 1 or (not isinstance(value, str) and n != value):
+    raise ValueError(f"config.train.num_microbatches: expected an int >= 1 or 'auto', got {value!r}")
+  return n
+
+
+def implementation(config, backend: str | None = None) -> dict:
+  """The implementation switches this run uses, 'auto' resolved for `backend` (default:
+  `jax.default_backend()`): what the training log and `<workdir>/implementation.json` record."""
+  if backend is None:
+    import jax
+    backend = jax.default_backend()
+  model = model_config(config)
+  resolved = model.resolved(backend)
+  out = {"backend": backend}
+  for k in ("conv_impl", "attention_impl", "attention_chunk_size"):
+    out[k] = getattr(resolved, k)
+    out[k + "_setting"] = getattr(model, k)
+  out["loss_fused"] = fused_loss(config, backend)
+  out["loss_fused_setting"] = config.loss.get("fused", False)
+  out["num_microbatches"] = num_microbatches(config, resolved, backend)
+  out["num_microbatches_setting"] = config.train.get("num_microbatches", 1)
+  return out
 
 
 def grid_for(model: ModelConfig) -> Grid:
@@ -44,9 +114,9 @@ def grid_for(model: ModelConfig) -> Grid:
 
 def loss_config(config) -> LossConfig:
   """LossConfig from `config.loss` (variant paper|official, the lambdas, and `fused`: how
-  the step computes the heatmap terms, see `LossConfig.fused`)."""
+  the step computes the heatmap terms, see `LossConfig.fused`; 'auto' resolved by `fused_loss`)."""
   l = config.loss
-  fused = bool(l.get("fused", False))
+  fused = fused_loss(config)
   if l.variant == "official":
     return LossConfig.official(fused=fused)
   return LossConfig(variant=l.variant, units=l.units, rec_weight=float(l.rec_weight),
@@ -92,7 +162,7 @@ class Setup:
 
   @classmethod
   def from_config(cls, config) -> "Setup":
-    model = model_config(config)
+    model = model_config(config).resolved()  # 'auto' switches -> this backend's choice
     d = config.diffusion
     return cls(model=model, grid=grid_for(model),
                schedule=diffusion.make_schedule(d.schedule, int(d.num_steps)),
