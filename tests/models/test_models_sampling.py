@@ -88,3 +88,49 @@ def test_init_params_torch_default_distribution_and_seed():
   np.testing.assert_array_equal(p["enc0_res0"]["norm1"]["norm"]["bias"], 0.0)
   np.testing.assert_array_equal(conv["kernel"], v2["params"]["enc0_res0"]["conv1"]["conv"]["kernel"])
   assert not np.allclose(conv["kernel"], v3["params"]["enc0_res0"]["conv1"]["conv"]["kernel"])
+
+
+# ---------------------------------------------------------------- hoisted conditioning (issue 15)
+@pytest.mark.parametrize("representation", ["heatmap", "regression"])
+def test_conditioning_once_equals_the_one_shot_call(representation):
+  from uniinter_jax.models.sampling import apply_with_conditioning, conditioning
+  cfg = MICRO.replace(representation=representation)
+  variables = init_params(cfg, jax.random.key(4))
+  x_t, t, uiv, text = make_inputs(cfg, 2)
+  model = Denoiser(cfg)
+  cond = conditioning(model, variables, uiv, text)
+  assert len(cond.pyramid) == cfg.num_levels + 1 and cond.text.shape == (2, cfg.time_dim)
+  for level, (f, shape, width) in enumerate(zip(cond.pyramid, cfg.level_shapes, cfg.cond_widths)):
+    assert f.shape == (2,) + shape + (width,), level
+  ref = model.apply(variables, x_t, t, uiv, text, train=False)
+  out = apply_with_conditioning(model, variables, x_t, t, cond, uiv.shape)
+  # the same operations on the same values (the pyramid and text projection computed apart)
+  np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-9)
+  # and they are really used: another UIV's conditioning changes the output
+  other = conditioning(model, variables, jnp.zeros_like(uiv), text)
+  assert not np.allclose(apply_with_conditioning(model, variables, x_t, t, other, uiv.shape), ref)
+
+
+@pytest.mark.parametrize("drop", [("uiv", "text"), ("text",), ("uiv",)])
+def test_hoisted_denoise_fn_equals_the_per_step_reference(micro_variables, drop):
+  x_t, t, uiv, text = make_inputs(MICRO, 2)
+  model = Denoiser(MICRO)
+  hoisted = make_denoise_fn(model, micro_variables, uiv, text, target_scale=3.0, drop=drop)
+  plain = make_denoise_fn(model, micro_variables, uiv, text, target_scale=3.0, drop=drop, hoist=False)
+  for keep in ([True, True], [False, False], [True, False]):
+    keep = jnp.array(keep)
+    np.testing.assert_allclose(hoisted(x_t, t, keep), plain(x_t, t, keep), rtol=1e-6, atol=1e-9,
+                               err_msg=f"keep={keep}")
+
+
+def test_hoisted_guided_ddim_equals_the_per_step_reference(micro_variables):
+  _, _, uiv, text = make_inputs(MICRO, 2)
+  model = Denoiser(MICRO)
+
+  def run(hoist):
+    fn = make_denoise_fn(model, micro_variables, uiv, text, target_scale=50.0, hoist=hoist)
+    return jax.jit(lambda k: D.ddim_sample(fn, SCHED, (2, 2, 4, 8, 8, 8), k, num_steps=4, guidance_weight=2.0))(
+        jax.random.key(7))
+  a, b = run(True), run(False)
+  # float32 rounding through 4 steps of x_t updates (values up to 50, 1e-4 relative)
+  np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)

@@ -2,20 +2,107 @@
 
 `make_denoise_fn` closes a Denoiser over its variables and conditions and returns the
 `denoise_fn(x_t, t, keep) -> x0_hat` that `diffusion.ddim_sample` / `guided_x0` expect.
+
+The condition pyramid (the UIV's features at every resolution) and the text projection
+depend on neither x_t nor t, so a sampler needs them once per call, not once per DDIM step:
+`conditioning` computes them (for the conditional and, where guidance drops them, the null
+condition) and `apply_with_conditioning` runs the Denoiser with them in place of its own
+pyramid and text projection (through `flax.linen.intercept_methods`: the parameter tree and
+the Denoiser's code are unchanged; the result is the one-shot call's, bit for bit).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from uniinter_jax import diffusion
+from uniinter_jax.models.conditioner import ConditionPyramid
+from uniinter_jax.models.embeddings import TimeTextEmbedding
 from uniinter_jax.models.unet import Denoiser
 
 DROPPABLE = ("uiv", "text")
 
 
+class Conditioning(NamedTuple):
+  """What the Denoiser computes from the conditions alone.
+
+  pyramid: the ConditionPyramid's outputs, L + 1 arrays [B, X_i, Y_i, Z_i, cond_widths[i]].
+  text: the text projection f32[B, time_dim] (added to the time embedding).
+  """
+  pyramid: tuple
+  text: jax.Array
+
+
+class _Captured(Exception):
+  def __init__(self, value):
+    super().__init__("conditioning captured")
+    self.value = value
+
+
+def _is_text_proj(module) -> bool:
+  return isinstance(module.parent, TimeTextEmbedding) and module.name == "text_proj"
+
+
+def conditioning(model: Denoiser, variables, uiv: jax.Array, text: jax.Array) -> Conditioning:
+  """The condition pyramid and text projection of `model` for (uiv, text), computed by the
+  Denoiser's own submodules and parameters; the U-Net itself is not run (the call stops
+  once the pyramid is built).
+
+  Args:
+    model: Denoiser; variables: its {'params': ...}.
+    uiv: f32[B, T, X, Y, Z, 3]; text: f32[B, D_text].
+  Returns:
+    Conditioning for the batch.
+  """
+  cfg = model.config
+  b = uiv.shape[0]
+  found = {}
+
+  def capture(next_fun, args, kwargs, context):
+    out = next_fun(*args, **kwargs)
+    if context.method_name == "__call__":
+      if _is_text_proj(context.module):
+        found["text"] = out
+      elif isinstance(context.module, ConditionPyramid):
+        raise _Captured(Conditioning(tuple(out), found["text"]))
+    return out
+
+  x_shape = (b, cfg.num_frames, cfg.num_joints) + (tuple(cfg.grid_shape) if cfg.representation == "heatmap" else (3,))
+  x_dummy = jnp.zeros(x_shape, jnp.float32)
+  try:
+    with nn.intercept_methods(capture):
+      model.apply(variables, x_dummy, jnp.zeros((b,), jnp.int32), uiv, text, train=False)
+  except _Captured as c:
+    return c.value
+  raise RuntimeError("conditioning: the Denoiser never called its ConditionPyramid and text projection")
+
+
+def apply_with_conditioning(model: Denoiser, variables, x_t: jax.Array, t: jax.Array, cond: Conditioning,
+                            uiv_shape: tuple[int, ...], **kwargs) -> jax.Array:
+  """`model.apply(variables, x_t, t, uiv, text, train=False, **kwargs)` with the pyramid and
+  text projection taken from `cond` instead of computed (same values as the one-shot call
+  on the (uiv, text) that `cond` came from). `uiv_shape` is that UIV's shape (the input
+  checks still run; the UIV itself is not needed)."""
+  def use(next_fun, args, kwargs_, context):
+    if context.method_name == "__call__":
+      if isinstance(context.module, ConditionPyramid):
+        return list(cond.pyramid)
+      if _is_text_proj(context.module):
+        return cond.text
+    return next_fun(*args, **kwargs_)
+
+  b = x_t.shape[0]
+  uiv_stub = jnp.zeros(tuple(uiv_shape), jnp.float32)  # shape checks only; unused, removed by XLA
+  text_stub = jnp.zeros((b, model.config.text_dim), jnp.float32)
+  with nn.intercept_methods(use):
+    return model.apply(variables, x_t, t, uiv_stub, text_stub, train=False, **kwargs)
+
+
 def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array, *,
-                    target_scale: float = 1.0, drop: tuple[str, ...] = DROPPABLE):
+                    target_scale: float = 1.0, drop: tuple[str, ...] = DROPPABLE, hoist: bool = True):
   """The sampler's denoise_fn for `model` with fixed conditions.
 
   Args:
@@ -26,6 +113,9 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
       (diffusion space, see diffusion.heatmap_to_diffusion). Ignored for regression.
     drop: which conditions the unconditional branch (keep = False) zeroes; a subset of
       ('uiv', 'text'), e.g. ('text',) for text-only guidance.
+    hoist: compute the condition pyramid and the text projection here, once (for the
+      conditional and the null condition), instead of inside every denoiser call (`conditioning`);
+      False: the plain one-shot call per step (the reference).
   Returns:
     denoise_fn(x_t f32[B, ...], t int32[B], keep bool[B]) -> x0_hat f32[B, ...], evaluated
     with train=False.
@@ -35,11 +125,25 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
     raise ValueError(f"make_denoise_fn: drop must be a non-empty subset of {DROPPABLE}, got {drop!r}")
   heatmap = model.config.representation == "heatmap"
 
+  if not hoist:
+    def denoise_fn(x_t, t, keep):
+      keep_uiv = keep if "uiv" in drop else jnp.ones_like(keep)
+      keep_text = keep if "text" in drop else jnp.ones_like(keep)
+      u, txt = diffusion.mask_conditions(uiv, text, keep_uiv, keep_text)
+      out = model.apply(variables, x_t, t, u, txt, train=False)
+      return diffusion.heatmap_to_diffusion(out, target_scale) if heatmap else out
+    return denoise_fn
+
+  full = conditioning(model, variables, uiv, text)
+  # The null condition (keep = False): zero UIV and / or zero text, per `drop`.
+  null = conditioning(model, variables, jnp.zeros_like(uiv) if "uiv" in drop else uiv,
+                      jnp.zeros_like(text) if "text" in drop else text)
+
   def denoise_fn(x_t, t, keep):
-    keep_uiv = keep if "uiv" in drop else jnp.ones_like(keep)
-    keep_text = keep if "text" in drop else jnp.ones_like(keep)
-    u, txt = diffusion.mask_conditions(uiv, text, keep_uiv, keep_text)
-    out = model.apply(variables, x_t, t, u, txt, train=False)
+    def pick(a, b):
+      return jnp.where(jnp.reshape(keep, (-1,) + (1,) * (a.ndim - 1)), a, b)
+    cond = Conditioning(tuple(pick(a, b) for a, b in zip(full.pyramid, null.pyramid)), pick(full.text, null.text))
+    out = apply_with_conditioning(model, variables, x_t, t, cond, uiv.shape)
     return diffusion.heatmap_to_diffusion(out, target_scale) if heatmap else out
 
   return denoise_fn
