@@ -8,6 +8,8 @@ Suites (each prints ratios against a reference measured in the same run):
   step   paper_w16 full training step, faithful vs optimised, and DDIM (issue 8).
   gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
          latency: the prepared one-shot run for a lent accelerator (issue 8).
+  official  ours against the official PyTorch code (--src=DIR, the user's checkout) in one
+         invocation, alternating fresh processes: paper_w16 step and DDIM call (issue 15).
 
 Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
 """
@@ -16,7 +18,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-SUITES = ("ops", "model", "train", "data", "step", "gpu")
+SUITES = ("ops", "model", "train", "data", "step", "gpu", "official")
 
 
 def main(argv: list[str] | None = None) -> int:
