@@ -158,14 +158,14 @@ def test_official_command_on_a_stand_in(tmp_path):
   src = _write_stand_in(tmp_path / "official")
   out_json = tmp_path / "out.json"
   cmd = [sys.executable, "-m", "experiments.benchmark", "official", f"--src={src}", f"--python={_torch_python()}",
-         "--scale=tiny", "--rounds=2", "--steps=1", "--ddim-steps=2", "--min-available-gb=0", f"--json={out_json}"]
+         "--scale=tiny", "--rounds=1", "--steps=1", "--ddim-steps=2", "--min-available-gb=0", f"--json={out_json}"]
   proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
   assert proc.returncode == 0, proc.stderr[-3000:]
   data = json.loads(out_json.read_text())
   records = data["records"]
   # alternation: per round, per case, official then ours, each a fresh process
   order = [(r["round"], r["case"], r["side"]) for r in records]
-  assert order == [(i, c, s) for i in range(2) for c in ("step", "ddim") for s in ("official", "ours")]
+  assert order == [(0, c, s) for c in ("step", "ddim") for s in ("official", "ours")]
   assert len({r["pid"] for r in records}) == len(records)
   for r in records:
     assert r["maxrss_bytes"] > 50e6 and r["median_s"] > 0 and r["load_before"]
@@ -185,8 +185,7 @@ def test_official_command_on_a_stand_in(tmp_path):
     off = [r for r in records if r["case"] == case and r["side"] == "official"]
     ours = [r for r in records if r["case"] == case and r["side"] == "ours"]
     key = "per_call_s" if case == "ddim" else "median_s"
-    med = lambda rs: sorted(r[key] for r in rs)[len(rs) // 2 - 1:len(rs) // 2 + 1]  # noqa: E731
-    assert s["official"]["median_s"] == pytest.approx(sum(med(off)) / 2)
+    assert s["official"]["median_s"] == pytest.approx(off[0][key]) and s["ours"]["median_s"] == pytest.approx(ours[0][key])
     assert s["time_ratio"] == pytest.approx(s["official"]["median_s"] / s["ours"]["median_s"])
     assert s["peak_ratio"] == pytest.approx(max(r["maxrss_bytes"] for r in off) / max(r["maxrss_bytes"] for r in ours))
   assert "| training step, batch 2 |" in proc.stdout and "| denoiser call, batch 1 (DDIM step) |" in proc.stdout

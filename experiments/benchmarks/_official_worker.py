@@ -46,12 +46,21 @@ class _Placeholder:
     raise RuntimeError(f"{self._name} is a placeholder of the official benchmark; the step does not use it")
 
   def __getattr__(self, item):
+    if item.startswith("__"):
+      raise AttributeError(item)
     return _Placeholder(f"{self._name}.{item}")
 
 
 def _stub(name: str) -> types.ModuleType:
   m = types.ModuleType(name)
-  m.__getattr__ = lambda item: _Placeholder(f"{name}.{item}")  # PEP 562: `from stub import X`
+
+  def attr(item):  # PEP 562: `from stub import X` gets a placeholder; dunders stay missing
+    if item.startswith("__"):
+      raise AttributeError(item)
+    return _Placeholder(f"{name}.{item}")
+  m.__getattr__ = attr
+  import importlib.machinery
+  m.__spec__ = importlib.machinery.ModuleSpec(name, None)
   return m
 
 
@@ -64,14 +73,22 @@ def load_official(src: str):
   sys.path.insert(0, src)
   import importlib
   import importlib.util
-  for name in STUB_MODULES:
-    if importlib.util.find_spec(name) is None:
-      sys.modules[name] = _stub(name)
-  sys.modules["datasets"] = _stub("datasets")
   models = importlib.import_module("models")
-  train = importlib.import_module("train")
   utils = importlib.import_module("utils")
   configs = importlib.import_module("configs")
+  # Placeholders only while train.py imports (torch itself looks modules up later).
+  stubs = [n for n in STUB_MODULES if importlib.util.find_spec(n) is None] + ["datasets"]
+  saved = {n: sys.modules.get(n) for n in stubs}
+  try:
+    for n in stubs:
+      sys.modules[n] = _stub(n)
+    train = importlib.import_module("train")
+  finally:
+    for n, m in saved.items():
+      if m is None:
+        sys.modules.pop(n, None)
+      else:
+        sys.modules[n] = m
   return models, train, utils, configs
 
 
