@@ -26,8 +26,8 @@ DDIM: `diffusion.ddim_sample` with the optimised model, one sample, --ddim-steps
 calls (jitted as one scan, timed after compilation: --ddim-repeats runs after the first, or
 the first alone with 0); seconds per call x 100 gives the 100-step figure (scaled, not run
 in full, unless --ddim-steps=100). `--variants=` runs the DDIM case alone.
-The official figures (issue 8, PyTorch CPU, 2 threads, same kind of machine): 51.9 s median,
-15.1 GB peak RSS.
+Ratios against the official code come only from `python -m experiments.benchmark official`,
+which runs both sides in the same invocation (issue 15); this suite compares our two paths.
 """
 from __future__ import annotations
 
@@ -40,15 +40,12 @@ import time
 from experiments.benchmarks import _measure
 
 MODULE = "experiments.benchmarks.step"
-OFFICIAL_STEP_S = 51.9
-OFFICIAL_PEAK_BYTES = 15.1e9
 # XLA's memory-minimising scheduler instead of the concurrency-optimised one (~6 % less
 # temporary memory for the optimised step, same speed within noise on 2 cores).
 OPTIMISED_XLA_FLAGS = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 # Query block of the chunked attention: a [128, 13,824] f32 score block (7 MB) stays in this
 # CPU's 32 MB L3; 1024 (28 MB blocks) made one 24^3 attention's forward + backward 2.4x slower.
 OPTIMISED_CHUNK = 128
-OFFICIAL_PHASES = {"targets": 8.3, "noising": 3.7, "forward": 16.2, "losses": 8.0, "backward": 15.1, "adam": 0.06}
 
 
 def build(variant: str, batch: int, remat: bool = False):
@@ -220,26 +217,24 @@ def main(argv=None) -> int:
         f"(faithful: {a.faithful_steps}) steps after the first; peak = RSS growth during the first call after "
         f"compilation (fresh process); XLA GFLOP of a scanned (micro-batched) program count the body once")
   print("| variant | phase | compile | min / median | XLA GFLOP | GFLOP/s (median) | XLA memory (args + out + temp) "
-        "| peak RSS growth | process peak | vs official time | vs official peak | vs faithful time | vs faithful peak |")
-  print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        "| peak RSS growth | process peak | vs faithful time | vs faithful peak |")
+  print("|---|---|---|---|---|---|---|---|---|---|---|")
   faithful = results.get(("faithful", "step"))
   for (v, ph), r in results.items():
     xm = r["xla_memory"]
     xla_bytes = xm["argument_size"] + xm["output_size"] + xm["temp_size"] - xm["alias_size"]
     if a.compile_only:
       print(f"| {v} | {ph} | {r['compile_s']:.1f} s | - | {r['xla_flops'] / 1e9:.1f} | - | "
-            f"{_measure.fmt_bytes(xla_bytes)} | - | - | - | - | - | - |")
+            f"{_measure.fmt_bytes(xla_bytes)} | - | - | - | - |")
       continue
     med = r["median_s"]
-    vs_off_t = f"{OFFICIAL_STEP_S / med:.2f}x" if ph == "step" else "-"
-    vs_off_m = f"{OFFICIAL_PEAK_BYTES / max(r['peak_bytes'], 1):.2f}x" if ph == "step" else "-"
     vs_f_t = vs_f_m = "-"
     if faithful and ph == "step" and "median_s" in faithful:
       vs_f_t = f"{faithful['median_s'] / med:.2f}x"
       vs_f_m = f"{faithful['peak_bytes'] / max(r['peak_bytes'], 1):.2f}x"
     print(f"| {v} | {ph} | {r['compile_s']:.1f} s | {r['min_s']:.2f} / {med:.2f} s | {r['xla_flops'] / 1e9:.1f} | "
           f"{r['xla_flops'] / med / 1e9:.1f} | {_measure.fmt_bytes(xla_bytes)} | {_measure.fmt_bytes(r['peak_bytes'])} | "
-          f"{_measure.fmt_bytes(r['process_peak_bytes'])} | {vs_off_t} | {vs_off_m} | {vs_f_t} | {vs_f_m} |")
+          f"{_measure.fmt_bytes(r['process_peak_bytes'])} | {vs_f_t} | {vs_f_m} |")
   if not a.no_ddim and not a.compile_only:
     d = run("optimised", "ddim")
     scaled = "measured in full" if a.ddim_steps == 100 else f"scaled from {a.ddim_steps} steps"
