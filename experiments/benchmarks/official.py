@@ -21,7 +21,8 @@ Each worker does one warm-up run (ours: after compiling, which is timed apart), 
 timed runs (min / median). Peak memory: each child's whole-process maximum resident set
 (ru_maxrss from wait4), the same measure for both sides; for ours it includes compilation.
 Before every official `step` child the free memory is checked (MemAvailable >=
---min-available-gb; its peak is ~16 GB at paper_w16 batch 2) and the run stops otherwise.
+--min-available-gb; its peak is ~16 GB at paper_w16 batch 2); that round's step case is
+skipped otherwise (and the skip reported).
 
 --scale tiny runs a 16^3, T = 16, width-16 shape on both sides: for a stand-in of the official
 modules with the same interface (tests/test_official_benchmark.py), not for the real official
@@ -231,9 +232,10 @@ def main(argv=None) -> int:
       if case == "step" and a.min_available_gb > 0:
         avail = available_bytes()
         if avail < a.min_available_gb * 1e9:
-          print(f"# stopping: {avail / 1e9:.1f} GB available, the official step needs >= {a.min_available_gb} GB "
-                f"(--min-available-gb)", flush=True)
-          break
+          print(f"# round {r}: step skipped: {avail / 1e9:.1f} GB available, the official step needs >= "
+                f"{a.min_available_gb} GB (--min-available-gb)", flush=True)
+          meta.setdefault("skipped", []).append(f"round {r} step: {avail / 1e9:.1f} GB available")
+          continue
       off_cmd = [a.python, WORKER, case, "--src", os.path.abspath(a.src), "--width", str(width), "--frames", str(frames),
                  "--grid", str(grid), "--threads", str(a.threads)] + common
       our_cmd = [sys.executable, "-m", MODULE, "--worker", case, "--scale", a.scale] + common
