@@ -190,6 +190,8 @@ def markdown(summary: dict, meta: dict) -> str:
     lines.append(f"| {names[case]} | {o['median_s']:.2f} s ({o['min_s']:.2f}) | {u['median_s']:.2f} s ({u['min_s']:.2f}) "
                  f"| {s['time_ratio']:.2f}x | {_measure.fmt_bytes(o['maxrss_bytes'])} | {_measure.fmt_bytes(u['maxrss_bytes'])} "
                  f"| {s['peak_ratio']:.2f}x | {u['compile_s']:.1f} s |")
+  if meta.get("skipped"):
+    lines.append(f"skipped (free memory): {'; '.join(meta['skipped'])}")
   return "\n".join(lines)
 
 
