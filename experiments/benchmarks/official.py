@@ -21,7 +21,7 @@ Each worker does one warm-up run (ours: after compiling, which is timed apart), 
 timed runs (min / median). Peak memory: each child's whole-process maximum resident set
 (ru_maxrss from wait4), the same measure for both sides; for ours it includes compilation.
 Before every official `step` child the free memory is checked (MemAvailable >=
---min-available-gb; its peak is ~16 GB at paper_w16 batch 2); that round's step case is
+--min-available-gb GiB, what `free -g` shows; its peak is ~16 GB at paper_w16 batch 2); that round's step case is
 skipped otherwise (and the skip reported).
 
 --scale tiny runs a 16^3, T = 16, width-16 shape on both sides: for a stand-in of the official
@@ -207,7 +207,7 @@ def main(argv=None) -> int:
   p.add_argument("--ddim-steps", type=int, default=5)
   p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
   p.add_argument("--min-available-gb", type=float, default=19.0,
-                 help="free memory needed before each official training-step child (0: no check)")
+                 help="free memory (GiB, as `free -g`) needed before each official training-step child (0: no check)")
   p.add_argument("--json", help="also write every record and the summary here")
   p.add_argument("--worker", metavar="CASE", help=argparse.SUPPRESS)
   a = p.parse_args(argv)
@@ -233,10 +233,10 @@ def main(argv=None) -> int:
     for case in cases:
       if case == "step" and a.min_available_gb > 0:
         avail = available_bytes()
-        if avail < a.min_available_gb * 1e9:
-          print(f"# round {r}: step skipped: {avail / 1e9:.1f} GB available, the official step needs >= "
-                f"{a.min_available_gb} GB (--min-available-gb)", flush=True)
-          meta.setdefault("skipped", []).append(f"round {r} step: {avail / 1e9:.1f} GB available")
+        if avail < a.min_available_gb * 2**30:
+          print(f"# round {r}: step skipped: {avail / 2**30:.1f} GiB available, the official step needs >= "
+                f"{a.min_available_gb} GiB (--min-available-gb)", flush=True)
+          meta.setdefault("skipped", []).append(f"round {r} step: {avail / 2**30:.1f} GiB available")
           continue
       off_cmd = [a.python, WORKER, case, "--src", os.path.abspath(a.src), "--width", str(width), "--frames", str(frames),
                  "--grid", str(grid), "--threads", str(a.threads)] + common
