@@ -1,4 +1,4 @@
-"""Shared ml_collections config for training (issue 5).
+"""Shared ml_collections config for training.
 
 `get_config(task, scale)` returns the paper's hyper-parameters (Adam, lr 3e-5 decayed
 linearly to 0 over 500k steps, batch 32, sigma 3, T = 40, grid 48^3, lambda
@@ -40,6 +40,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.diffusion.schedule = "cosine"
   c.diffusion.num_steps = 1000
   c.diffusion.target_scale = 1.0  # official: 1.0
+  c.diffusion.target_norm = "sum"  # official: sum (x0 = scale * heatmap); l2: x0 = scale * heatmap / ||heatmap||
   c.diffusion.sigma = 3.0  # heatmap std in voxels
   c.diffusion.heatmap_eps = 0.0
   c.diffusion.p_drop_uiv = 0.0  # condition dropout (classifier-free guidance)
@@ -53,6 +54,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.loss.vel_weight = 0.1
   c.loss.sk_weight = 0.1
   c.loss.ori_weight = 1.0
+  c.loss.rec_norm = "mean"  # official/paper: mean; target: relative to the target's own norm
   c.loss.fused = False  # True: the heatmap terms from the logits and the target's 1-D factors (docs/benchmarks.md)
 
   c.optim = ml_collections.ConfigDict()
@@ -73,6 +75,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.train.log_every = 100
   c.train.stop_at = 0  # > 0: stop (with a checkpoint) at this step, e.g. to test resume
   c.train.async_checkpoints = False
+  c.train.log_grad_shares = False  # True: each loss term's gradient norm / share at the first and last step
   c.train.num_microbatches = 1  # > 1: accumulate the gradient over slices of the local batch (less memory)
 
   c.data = ml_collections.ConfigDict()
@@ -99,6 +102,17 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.data.text_cache = ""
 
   if scale in ("tiny", "small"):
+    # A diffusion that uses its noise (docs/results.md, "Generation"): the calibrated space
+    # (each joint's volume of unit L2 norm: the matched-filter SNR crosses 1 at t = N / 2
+    # instead of t ~ 10-90), the joint-wise input skip (x_t reaches the logits), the heatmap
+    # term relative to the target (its gradient is comparable to the joint terms'), and
+    # lambda_ori 0.1 (at 1 the first-frame heading dominates these budgets). The regression
+    # ablation needs --config.model.input_skip=none. The paper scale keeps the paper's values.
+    c.diffusion.target_norm = "l2"
+    c.model.input_skip = "jointwise"
+    c.loss.rec_norm = "target"
+    c.loss.ori_weight = 0.1
+    c.train.log_grad_shares = True
     # T = 16 frames of the synthetic benchmark's 60: a fixed crop (the official start
     # frame) would show these models only the walk-up, never the grasp or the goal.
     c.data.random_crop = True

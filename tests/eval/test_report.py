@@ -22,7 +22,7 @@ def runs(tmp_path_factory):
   root = tmp_path_factory.mktemp("runs")
   heat, reg = str(root / "heat"), str(root / "reg")
   state = save_untrained_run(heat, tiny_run_config("unified", T), step=5, ema_offset=0.01)
-  save_untrained_run(reg, tiny_run_config("unified", T, representation="regression"), step=7)
+  save_untrained_run(reg, tiny_run_config("unified", T, representation="regression", input_skip="none"), step=7)
   return heat, reg, state
 
 
