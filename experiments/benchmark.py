@@ -1,13 +1,13 @@
 """Benchmarks: `python -m experiments.benchmark <suite> [flags]`.
 
 Suites (each prints ratios against a reference measured in the same run):
-  ops    UIV construction, Gaussian heatmap targets and decoding (issue 2).
-  model  denoiser parameters, FLOPs, forward / forward+backward time and memory (issue 3).
-  train  training samples/s and peak memory for tiny and small (issue 5).
-  data   the host pipeline's samples/s next to training samples/s (issue 4).
-  step   paper_w16 full training step, faithful vs optimised, and DDIM (issue 8).
+  ops    UIV construction, Gaussian heatmap targets and decoding.
+  model  denoiser parameters, FLOPs, forward / forward+backward time and memory.
+  train  training samples/s and peak memory for tiny and small.
+  data   the host pipeline's samples/s next to training samples/s.
+  step   paper_w16 full training step, faithful vs optimised, and DDIM.
   gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
-         latency: the prepared one-shot run for a lent accelerator (issue 8).
+         latency: the prepared one-shot run for a lent accelerator.
 
 Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
 """

@@ -1,4 +1,4 @@
-"""experiments/sample.py (issue 6): a checkpoint -> npz / gif / glb for scene files and dataset items.
+"""experiments/sample.py: a checkpoint -> npz / gif / glb for scene files and dataset items.
 
 The checkpoint is the tiny model at initialisation (saved through the training
 Checkpointer, no training step): the test checks the plumbing (restore, conditions,

@@ -1,4 +1,4 @@
-"""The paper preset's training step and DDIM latency on an accelerator (issue 8's GPU goals).
+"""The paper preset's training step and DDIM latency on an accelerator (the GPU goals).
 
   python -m experiments.benchmark gpu [--scale=paper] [--steps=5] [--ddim-steps=100]
       [--attention=chunked] [--chunk=2048] [--max-batch=64] [--peak-tflops=T] [--out=DIR]

@@ -1,4 +1,4 @@
-"""Full training step at `paper_w16` (issue 8): `python -m experiments.benchmark step [flags]`.
+"""Full training step at `paper_w16`: `python -m experiments.benchmark step [flags]`.
 
   python -m experiments.benchmark step [--variants=faithful,optimised] [--batch=2] [--steps=3]
       [--breakdown] [--ddim-steps=3] [--no-ddim] [--compile-only]
@@ -26,7 +26,7 @@ DDIM: `diffusion.ddim_sample` with the optimised model, one sample, --ddim-steps
 calls (jitted as one scan, timed after compilation: --ddim-repeats runs after the first, or
 the first alone with 0); seconds per call x 100 gives the 100-step figure (scaled, not run
 in full, unless --ddim-steps=100). `--variants=` runs the DDIM case alone.
-The official figures (issue 8, PyTorch CPU, 2 threads, same kind of machine): 51.9 s median,
+The official code's figures (PyTorch CPU, 2 threads, same kind of machine): 51.9 s median,
 15.1 GB peak RSS.
 """
 from __future__ import annotations

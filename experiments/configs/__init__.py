@@ -1,1 +1,1 @@
-"""ml_collections training configs (issue 5)."""
+"""ml_collections training configs."""

@@ -1,4 +1,4 @@
-"""Shared ml_collections config for training (issue 5).
+"""Shared ml_collections config for training.
 
 `get_config(task, scale)` returns the paper's hyper-parameters (Adam, lr 3e-5 decayed
 linearly to 0 over 500k steps, batch 32, sigma 3, T = 40, grid 48^3, lambda

@@ -1,4 +1,4 @@
-"""Scene files (issue 6): JSON / YAML -> Sample, primitives, poses, partner, scene, errors."""
+"""Scene files: JSON / YAML -> Sample, primitives, poses, partner, scene, errors."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""Training (issue 5): entry point, resume, multi-device / pmap agreement, 2-process run, learning."""
+"""Training: entry point, resume, multi-device / pmap agreement, 2-process run, learning."""
 from __future__ import annotations
 
 import glob

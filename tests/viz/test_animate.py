@@ -1,4 +1,4 @@
-"""Animations (GIF / MP4) and the GLB export (issue 6)."""
+"""Animations (GIF / MP4) and the GLB export."""
 from __future__ import annotations
 
 import os

@@ -1,4 +1,4 @@
-"""Flax Linen denoisers for Uni-Inter (issue 3). See docs/model.md.
+"""Flax Linen denoisers for Uni-Inter. See docs/model.md.
 
   ModelConfig, get_preset, preset_names, PRESETS     configuration
   Denoiser                                            the x0-predicting U-Net / regressor

@@ -1,4 +1,4 @@
-"""Training (issue 5): state, pure train step, sharding, checkpoints, logs and the loop.
+"""Training: state, pure train step, sharding, checkpoints, logs and the loop.
 
   TrainState, create_state                  state.py
   Setup, fingerprint                        setup.py   (config -> model, grid, optimiser, ...)
