@@ -55,8 +55,8 @@ import numpy as np
 
 from uniinter_jax import skeleton
 from uniinter_jax.data.sample import Entity, Sample
-from uniinter_jax.eval import metrics
-from uniinter_jax.eval.metrics import hand_contact  # noqa: F401  (re-exported: the readers' contact labels)
+from uniinter_jax import contact as contact_lib
+from uniinter_jax.contact import hand_contact  # noqa: F401  (re-exported: the readers' contact labels)
 
 # ---------------------------------------------------------------------------
 # Protocol constants (official Uni-Inter code unless stated otherwise)
@@ -86,7 +86,7 @@ PERSONS: tuple[str, ...] = ("person1", "person2")
 # skeleton) to the object's points is below 0.10 m. Source: the OMOMO / CHOIS
 # evaluation code's rule for 22-joint skeletons without finger joints (with
 # finger joints they use the middle fingers and 0.05 m). DESIGN section 4.
-CONTACT_THRESHOLD_M = metrics.CONTACT_THRESHOLD_WRIST  # 0.10 m (OMOMO / CHOIS), one definition in eval.metrics
+CONTACT_THRESHOLD_M = contact_lib.CONTACT_THRESHOLD_WRIST  # 0.10 m (OMOMO / CHOIS), one definition in uniinter_jax.contact
 CONTACT_JOINTS: tuple[int, int] = skeleton.WRISTS
 
 # MANIP: OMOMO window `motion` is T x (24*3 global joint positions + 24*3
