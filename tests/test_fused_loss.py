@@ -182,15 +182,31 @@ def test_microbatched_gradient_equals_whole_batch(tiny_step_inputs):
   split = jax.jit(lambda p: step._grads(p, fused, batch, key, ids, 2))(params)
   (loss_w, metrics_w), grads_w = whole
   (loss_s, metrics_s), grads_s = split
-  np.testing.assert_allclose(loss_s, loss_w, rtol=1e-5)
-  for name in metrics_w:
-    np.testing.assert_allclose(metrics_s[name], metrics_w[name], rtol=1e-4, atol=1e-7, err_msg=name)
+  # The two programs differ only in summation order (two half-batch gradients added, and
+  # XLA free to tile each reduction differently per batch shape). The bound is the worst
+  # case of a float32 sum of n terms, (n - 1) eps32 relative to the sum of |terms| (Higham,
+  # recursive summation), with n the longest sum into one gradient entry: a conv weight at
+  # the finest level sums over the batch and every voxel, B * X * Y * Z terms (tiny:
+  # 2 * 16^3, bound ~1e-3). Microbatching bugs (a slice dropped, a wrong 1/M scale, another
+  # slice's noise) move the loss and the gradient by O(1) relative, far above it.
+  eps32 = float(np.finfo(np.float32).eps)
+  n_terms = int(batch["joints"].shape[0]) * int(np.prod(setup.model.grid_shape))
+  bound = eps32 * n_terms
+  np.testing.assert_allclose(loss_s, loss_w, rtol=bound)
+  for name in metrics_w:  # atol: metrics that are zero up to rounding (their own scale is eps32)
+    np.testing.assert_allclose(metrics_s[name], metrics_w[name], rtol=bound, atol=1e-7, err_msg=name)
   # Relative to the whole gradient's norm: some leaves (the output conv's bias, which the
   # voxel softmax ignores) are zero up to rounding.
   scale = float(jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree_util.tree_leaves(grads_w))))
   for a, b in zip(jax.tree_util.tree_leaves(grads_w), jax.tree_util.tree_leaves(grads_s)):
     err = float(jnp.linalg.norm(jnp.ravel(a - b))) / scale
-    assert err < 1e-5, (a.shape, err)  # float rounding of a different summation order
+    assert err < bound, (a.shape, err, bound)
+  # The test can fail: the gradient of one half-batch alone is O(1) away from the whole.
+  half = {k: v[:1] for k, v in batch.items()}
+  (_, _), grads_h = jax.jit(lambda p: step._grads(p, fused, half, key, ids[:1], 1))(params)
+  err_h = max(float(jnp.linalg.norm(jnp.ravel(a - b))) / scale
+              for a, b in zip(jax.tree_util.tree_leaves(grads_w), jax.tree_util.tree_leaves(grads_h)))
+  assert err_h > 100 * bound, err_h
   with pytest.raises(ValueError, match="num_microbatches"):
     step._grads(params, fused, batch, key, ids, 3)
 

@@ -85,3 +85,24 @@ def test_bad_point_shapes():
     Grid.paper().world_to_voxel(np.zeros((5, 2)))
   with pytest.raises(ValueError, match="joints"):
     sequence_origin(np.zeros((22, 3)))
+
+
+@pytest.mark.parametrize("size, voxel", [(48, (0.10, 0.05, 0.10)), (16, (0.30, 0.15, 0.30)),
+                                         (8, (0.60, 0.30, 0.60)), (15, (0.32, 0.16, 0.32)),
+                                         (1, (4.8, 2.4, 4.8))])
+def test_like_paper_voxel_sizes(size, voxel):
+  g = Grid.like_paper(size)
+  assert g.shape == (size,) * 3
+  # Rounded to 12 decimals in the constructor: equal to the decimal voxel sizes to 1e-12.
+  np.testing.assert_allclose(g.voxel_size, voxel, rtol=0, atol=1e-12)
+  np.testing.assert_allclose(g.extent, (4.8, 2.4, 4.8), rtol=0, atol=1e-10)  # the paper's extent at any size
+  np.testing.assert_allclose(g.min_bound, -(size / 2.0) * np.asarray(voxel), rtol=0, atol=1e-10)
+  if size % 2 == 0:  # the first-frame pelvis (the origin) at index size / 2, as in the paper's (24, 24, 24)
+    np.testing.assert_allclose(g.world_to_voxel(jnp.zeros(3)), (size // 2,) * 3, atol=1e-5)
+
+
+def test_like_paper_48_is_the_paper_grid_and_bad_sizes_are_refused():
+  assert Grid.like_paper(48) == Grid.paper() and hash(Grid.like_paper(48)) == hash(Grid.paper())
+  for bad in (0, -3, 2.5, "16", True):
+    with pytest.raises(ValueError, match=rf"size: expected a positive integer, got {bad!r}"):
+      Grid.like_paper(bad)

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -180,3 +182,47 @@ def test_gradients_of_every_loss(x64):
   check_grads(lambda l: through_decode(l, losses.LossConfig.paper()), (logits,), order=1, modes=("rev",))
   check_grads(lambda l: through_decode(l, losses.LossConfig.official()), (logits,), order=1, modes=("rev",),
               atol=1e-2, rtol=1e-2)
+
+
+@pytest.mark.parametrize("variant", ["paper", "official"])
+def test_total_with_distinct_non_default_weights_for_every_term(x64, variant):
+  """Each weight multiplies its own term: the loss is sum_k w_k term_k with the terms computed
+  independently, and raising one weight by 1 adds exactly that term."""
+  grid = Grid.like_paper(6)
+  pred, gt, mask = batch(grid, B=2, T=4, noise=0.05)
+  pred, gt = jnp.asarray(pred, jnp.float64), jnp.asarray(gt, jnp.float64)
+  rng = np.random.default_rng(7)
+  ph = jax.nn.softmax(jnp.asarray(rng.normal(size=(2, 4, 22, 216))), -1).reshape(2, 4, 22, 6, 6, 6)
+  gh = heatmap.gaussian_heatmap(gt, grid)
+  if variant == "paper":
+    want_terms = {"rec": losses.reconstruction(ph, gh, mask), "pos": losses.position(pred, gt, mask),
+                  "vel": losses.velocity(pred, gt, mask), "sk": losses.skeleton(pred, gt, mask),
+                  "ori": losses.orientation(pred, gt, mask)}
+  else:
+    want_terms = losses.official_terms(ph, gh, grid.world_to_voxel(pred), grid.world_to_voxel(gt), mask)
+  want_terms = {k: float(v) for k, v in want_terms.items()}
+  # Swapping any two weights must change the loss: the terms are pairwise distinct (by > 1e-6
+  # relative, far above the float64 rounding of a 5-term sum, 5 eps64 ~ 1e-15).
+  vals = sorted(want_terms.values())
+  assert all(b - a > 1e-6 * b for a, b in zip(vals, vals[1:])), want_terms
+  weights = {"rec": 0.7, "pos": 1.3, "vel": 2.9, "sk": 0.37, "ori": 5.5}  # none is a default of either variant
+  base = losses.LossConfig(variant=variant, units="voxels" if variant == "official" else "metres",
+                           **{f"{k}_weight": v for k, v in weights.items()})
+  for k, v in weights.items():
+    assert v not in (getattr(losses.LossConfig.paper(), f"{k}_weight"), getattr(losses.LossConfig.official(), f"{k}_weight"))
+
+  def run(config):
+    loss, terms = jax.jit(lambda p: losses.total(p, gt, grid, pred_heatmap=ph, target_heatmap=gh, mask=mask,
+                                                 config=config))(pred)
+    return float(loss), {k: float(t) for k, t in terms.items()}
+
+  loss, terms = run(base)
+  # float64 throughout: 1e-12 relative bounds the rounding of the terms (sums of < 1e4
+  # entries, n eps64 ~ 2e-12 worst case, typically far less) and of the weighted sum.
+  for k in weights:
+    np.testing.assert_allclose(terms[k], want_terms[k], rtol=1e-12, err_msg=k)
+  np.testing.assert_allclose(loss, sum(weights[k] * want_terms[k] for k in weights), rtol=1e-12)
+  for k in weights:
+    bumped = dataclasses.replace(base, **{f"{k}_weight": weights[k] + 1.0})
+    np.testing.assert_allclose(run(bumped)[0] - loss, want_terms[k], rtol=1e-9, atol=1e-12 * abs(loss),
+                               err_msg=f"the contribution of {k}")

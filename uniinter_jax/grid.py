@@ -76,9 +76,15 @@ class Grid:
 
   @classmethod
   def like_paper(cls, size: int) -> "Grid":
-    """A `size`^3 grid spanning the paper's physical extent (for tiny/small models)."""
-    paper = cls.paper()
-    return cls.centered((size,) * 3, tuple(v * 48.0 / size for v in paper.voxel_size))
+    """A `size`^3 grid spanning the paper's physical extent (for tiny/small models).
+
+    Voxels are the paper's 4.8 x 2.4 x 4.8 m extent over `size` (rounded to 12 decimals,
+    so `like_paper(48) == paper()`); the origin sits at index `size // 2` (`centered`).
+    """
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+      raise ValueError(f"size: expected a positive integer, got {size!r}")
+    extent = cls.paper().extent
+    return cls.centered((int(size),) * 3, tuple(round(e / int(size), 12) for e in extent))
 
   # -- properties -----------------------------------------------------------
   @property

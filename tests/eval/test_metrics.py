@@ -35,6 +35,35 @@ def test_foot_sliding_by_hand():
   assert M.foot_sliding(standing(6), floor=0.0) == 0.0
 
 
+def test_foot_sliding_ankle_weight_between_toe_and_ankle_heights():
+  """Ankles between 0.04 and 0.08 m above the floor count (H = 0.08 m) while toes at those
+  heights do not (H = 0.04 m); the weight 2 - 2^(h / H) varies with the frame's height."""
+  T = 5
+  floor = 0.3
+  j = standing(T, height=0.3)
+  h_left = np.array([0.045, 0.05, 0.06, 0.07, 0.079])  # heights above the floor, all in (0.04, 0.08)
+  dx = np.array([0.010, 0.020, 0.015, 0.030])  # left ankle: x steps between frames
+  dz = np.array([0.000, 0.010, -0.020, 0.005])  # and z steps (y is up: only x, z count)
+  j[:, sk.LEFT_ANKLE, 1] = floor + h_left
+  j[:, sk.LEFT_ANKLE, 0] = 0.1 + np.concatenate([[0.0], np.cumsum(dx)])
+  j[:, sk.LEFT_ANKLE, 2] = np.concatenate([[0.0], np.cumsum(dz)])
+  # Right ankle at 0.08 m exactly: h < H is strict, it never counts, however far it slides.
+  j[:, sk.RIGHT_ANKLE, 1] = floor + 0.08
+  j[:, sk.RIGHT_ANKLE, 0] += 0.05 * np.arange(T)
+  # Both toes at 0.05 m and sliding: above their H = 0.04 m, they do not count either.
+  for toe in sk.TOES:
+    j[:, toe, 1] = floor + 0.05
+    j[:, toe, 2] += 0.04 * np.arange(T)
+  # By hand: frames t = 0..3 (t < T - 1), |d_t| * (2 - 2^(h_t / 0.08)), over T, x 1000, / 4 joints.
+  d = np.hypot(dx, dz)
+  w = np.array([2 - 2 ** (0.045 / 0.08), 2 - 2 ** (0.05 / 0.08), 2 - 2 ** (0.06 / 0.08), 2 - 2 ** (0.07 / 0.08)])
+  want = 1000.0 / T * float(np.sum(d * w)) / 4
+  assert want > 0.5  # a clearly non-zero figure (mm-scaled units)
+  np.testing.assert_allclose(M.foot_sliding(j, floor=floor), want, rtol=1e-12)  # float64 arithmetic throughout
+  # Without the floor the ankle sits 0.345 m+ up: nothing counts.
+  assert M.foot_sliding(j, floor=0.0) == 0.0
+
+
 def test_floor_height_uses_static_toes_and_the_lowest_cluster():
   T = 30
   j = standing(T)
