@@ -19,6 +19,7 @@ from uniinter_jax.models import count_params
 from uniinter_jax.train import checkpoint as ckpt_lib
 from uniinter_jax.train import data as data_lib
 from uniinter_jax.train import logging as log_lib
+from uniinter_jax.train import memory as memory_lib
 from uniinter_jax.train import sharding
 from uniinter_jax.train.setup import Setup
 from uniinter_jax.train.state import create_state
@@ -70,7 +71,21 @@ def cpu_warning(config) -> str | None:
   total = per_step * int(config.train.num_steps)
   return (f"warning: paper scale on a CPU backend: ~{per_step / 60:.0f} min per step of batch "
           f"{config.train.batch_size}, ~{total / 86400 / 365:.0f} years for {config.train.num_steps} steps; "
-          f"use --config=experiments/configs/{config.task}.py:tiny for a CPU run")
+          f"use --config={config.task}:tiny for a CPU run")
+
+
+def check_train_config(config) -> None:
+  """ValueError naming the field for train.* values the loop cannot run with."""
+  t = config.train
+  for name in ("batch_size", "num_steps", "checkpoint_every", "log_every", "keep_checkpoints"):
+    v = int(t[name])
+    if v < 1:
+      raise ValueError(f"train.{name}: expected >= 1, got {v}")
+  m, b = int(t.get("num_microbatches", 1)), int(t.batch_size)
+  if m < 1 or b % m:
+    raise ValueError(f"train.num_microbatches: expected a divisor of train.batch_size = {b}, got {m}")
+  if int(t.get("stop_at", 0)) < 0:
+    raise ValueError(f"train.stop_at: expected >= 0 (0: no early stop), got {t.stop_at}")
 
 
 def _abs_sum(tree) -> float:
@@ -80,23 +95,74 @@ def _abs_sum(tree) -> float:
   return float(sum(leaves))
 
 
-def train(config, workdir: str, *, verbose: bool = True) -> dict:
-  """Runs (or resumes) training. Returns {'step', 'metrics' (last logged), 'state'}."""
+def _peek(loader) -> dict:
+  """The loader's next batch, without moving it (for the step's shapes)."""
+  position = loader.state()
+  batch = next(loader)
+  loader.restore(position)
+  return batch
+
+
+def memory_plan(config, setup: Setup, mesh, loader, *, limit_bytes: int | None = None) -> memory_lib.Plan:
+  """Compiles the train step on abstract state (nothing allocated) and checks it against the
+  memory there is (`memory.plan`): the configured `train.num_microbatches`, or the fewest
+  micro-batches that fit (the plan's note says so), or `memory.MemoryPlanError`. The plan's
+  compiled step is the one to train with."""
+  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
+  seed = int(config.seed)
+  abstract = ckpt_lib.abstract_with_shardings(jax.eval_shape(lambda: create_state(setup, seed)), rep)
+  batch = sharding.host_batch_to_global(_peek(loader), mesh)
+
+  def compile_step(m: int):
+    fn = jax.jit(make_train_step(setup, num_microbatches=m), in_shardings=(rep, bsh), out_shardings=(rep, rep),
+                 donate_argnums=0)
+    return fn.lower(abstract, batch).compile()
+
+  return memory_lib.plan(compile_step, batch=int(config.train.batch_size),
+                         num_microbatches=int(config.train.get("num_microbatches", 1)),
+                         state_bytes=memory_lib.tree_bytes(abstract),
+                         grad_bytes=memory_lib.tree_bytes(abstract.params), limit_bytes=limit_bytes,
+                         scale=str(config.get("name", "")))
+
+
+def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = True,
+          memory_limit_bytes: int | None = None) -> dict:
+  """Runs (or resumes) training. Returns {'step', 'metrics' (last logged), 'state'}.
+
+  memory_check: before the first step, compile the step and check it against the memory
+    there is (`memory_plan`): micro-batches are chosen when that makes it fit (one line says
+    so, and config.json records it), `memory.MemoryPlanError` when nothing does.
+  memory_limit_bytes: the bytes the step may use (default: the device's or the host's
+    available memory times `memory.HEADROOM`).
+  """
+  check_train_config(config)
   os.makedirs(workdir, exist_ok=True)
-  warn = cpu_warning(config)
-  if warn:
-    _say(warn)
   setup = Setup.from_config(config)
   mesh = sharding.make_mesh()
   per_process = sharding.check_batch_size(int(config.train.batch_size), mesh)
   loader, desc = data_lib.make_loader(config, batch_size=per_process, process_index=jax.process_index(),
                                       process_count=jax.process_count())
   _say(desc)
+  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
+  compiled = None
+  if memory_check:
+    try:
+      plan = memory_plan(config, setup, mesh, loader, limit_bytes=memory_limit_bytes)
+    except BaseException:
+      loader.close()
+      raise
+    compiled = plan.compiled
+    if plan.note:
+      _say(plan.note)
+      config = config.copy_and_resolve_references()
+      config.train.num_microbatches = plan.num_microbatches
+  warn = cpu_warning(config)
+  if warn:
+    _say(warn)
   if jax.process_index() == 0:
     with open(os.path.join(workdir, "config.json"), "w") as f:
       f.write(config.to_json_best_effort(indent=2))
 
-  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
   seed = int(config.seed)
   init = jax.jit(lambda: create_state(setup, seed), out_shardings=rep)
   abstract = ckpt_lib.abstract_with_shardings(jax.eval_shape(lambda: create_state(setup, seed)), rep)
@@ -117,8 +183,11 @@ def train(config, workdir: str, *, verbose: bool = True) -> dict:
        f"{mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
        f"{config.train.batch_size}, steps {start} -> {end}")
 
-  step_fn = make_train_step(setup, num_microbatches=int(config.train.get("num_microbatches", 1)))
-  p_step = jax.jit(step_fn, in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+  if compiled is not None:
+    p_step = compiled  # the step the memory check compiled (same shardings, donation)
+  else:
+    step_fn = make_train_step(setup, num_microbatches=int(config.train.get("num_microbatches", 1)))
+    p_step = jax.jit(step_fn, in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
   logger = log_lib.MetricsLogger(workdir, enabled=(jax.process_index() == 0))
   progress = log_lib.Progress(num_steps, start, enabled=verbose and jax.process_index() == 0)
   every_ckpt, every_log = int(config.train.checkpoint_every), int(config.train.log_every)

@@ -1,0 +1,142 @@
+"""What the entry points share: config names, one-line flag errors, --help with examples.
+
+Every command-line error of train, sample, evaluate and benchmark is one line on stderr that
+names the flag and what was expected, with exit status 2 and no traceback (`fail`,
+`flag_error`, `ArgumentParser`). Errors the library raises about an argument start with the
+argument's name (`num_samples: expected >= 1, got 0`); `flag_error` maps such a name to the
+command's flag. Anything else is a bug and keeps its traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+
+from absl import flags
+
+CONFIG_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs")
+CONFIG_NAMES = ("hoi", "hhi", "hsi", "unified")
+SCALES = ("tiny", "small", "paper")
+DEFAULT_SCALE = "paper"
+
+
+def one_line(text) -> str:
+  """Whitespace (newlines included) collapsed to single spaces."""
+  return re.sub(r"\s+", " ", str(text)).strip()
+
+
+def fail(message) -> int:
+  """Prints `message` as one line on stderr; returns the exit status 2."""
+  print(one_line(message), file=sys.stderr, flush=True)
+  return 2
+
+
+# -- configs: names beside file paths ---------------------------------------------------------
+
+def resolve_config(spec: str) -> tuple[str, str]:
+  """`--config`'s value -> (config file path with its scale suffix, display name 'task:scale').
+
+  Accepts a name (hoi | hhi | hsi | unified) with an optional :tiny | :small | :paper (default
+  :paper), or a config file path with an optional suffix. ValueError (naming --config) otherwise.
+  """
+  spec = str(spec).strip()
+  path, _, scale = spec.partition(":")
+  expected = (f"expected one of {'|'.join(CONFIG_NAMES)} with an optional :{'|:'.join(SCALES)}, "
+              f"or a config file such as experiments/configs/hoi.py:tiny")
+  if path in CONFIG_NAMES:
+    scale = scale or DEFAULT_SCALE
+    if scale not in SCALES:
+      raise ValueError(f"--config: scale {scale!r} unknown; {expected}; got {spec!r}")
+    return os.path.join(CONFIG_DIR, f"{path}.py") + f":{scale}", f"{path}:{scale}"
+  if path.endswith(".py") and os.path.isfile(path):
+    stem = os.path.splitext(os.path.basename(path))[0]
+    if scale and stem in CONFIG_NAMES and scale not in SCALES:
+      raise ValueError(f"--config: scale {scale!r} unknown; {expected}; got {spec!r}")
+    return spec, f"{stem}:{scale or DEFAULT_SCALE}" if stem in CONFIG_NAMES else spec
+  raise ValueError(f"--config: {expected}; got {spec!r}" +
+                   ("" if not path.endswith(".py") else f" (no such file: {path})"))
+
+
+def expand_config_flag(argv: list[str], name: str = "config") -> tuple[list[str], str | None]:
+  """argv with `--config=NAME[:scale]` (or `--config NAME`) replaced by the config file path;
+  also returns the display name ('hoi:paper'), None when the flag is absent."""
+  out, display, i = [], None, 0
+  flag = f"--{name}"
+  while i < len(argv):
+    a = argv[i]
+    if a == flag and i + 1 < len(argv):
+      path, display = resolve_config(argv[i + 1])
+      out += [flag, path]
+      i += 2
+      continue
+    if a.startswith(flag + "="):
+      path, display = resolve_config(a[len(flag) + 1:])
+      out.append(f"{flag}={path}")
+    else:
+      out.append(a)
+    i += 1
+  return out, display
+
+
+# -- absl flags ---------------------------------------------------------------------------------
+
+def wants_help(argv) -> bool:
+  return any(a in ("-h", "--help", "--helpfull", "--helpshort", "-?") for a in argv[1:])
+
+
+def print_help(doc: str, flag_values: flags.FlagValues) -> int:
+  """The entry point's docstring (usage and examples) and its flags, on stdout; returns 0."""
+  print(doc.strip())
+  print("\nflags:")
+  text = flag_values.get_help(include_special_flags=False)
+  print("\n".join(l for l in text.splitlines() if l.startswith(" ")))  # without the module headers
+  return 0
+
+
+def parse_flags(flag_values: flags.FlagValues, argv: list[str]) -> str | None:
+  """Parses argv into `flag_values`; returns None, or the one-line error."""
+  flag_values.unparse_flags()
+  try:
+    flag_values(argv)
+  except flags.Error as e:
+    msg = one_line(e)
+    m = re.match(r"flag --([\w.]+)=(.*?): (.*)$", msg)
+    if m:  # absl: "flag --num_samples=abc: could not convert ..." -> name the flag first
+      msg = f"--{m.group(1)}: {m.group(3)} (got {m.group(2)!r})"
+    elif msg.startswith("Unknown command line flag"):
+      msg = f"{msg}; see --help"
+    return msg
+  return None
+
+
+def flag_error(exc: BaseException, flag_names, prefix: str = "--") -> str | None:
+  """A one-line `--flag: ...` message when `exc` is about one of `flag_names`, else None.
+
+  The library names the argument first (`num_samples: expected >= 1, got 0`); the entry
+  points raise with the flag already (`--formats: ...`). `prefix`: what makes the name a flag
+  ("--config." for the config fields train names, `train.batch_size = 3 must be ...`).
+  """
+  msg = one_line(exc)
+  if msg.startswith("--"):
+    return msg
+  m = re.match(r"([A-Za-z_][\w.]*)\s*[:=]", msg)
+  if m and m.group(1).split(".")[0] in set(flag_names):
+    return f"{prefix}{msg}"
+  return None
+
+
+# -- argparse (the benchmark suites) ----------------------------------------------------------
+
+class ArgumentParser(argparse.ArgumentParser):
+  """argparse with one-line errors (exit 2, no usage block) and the description and epilog
+  (examples) shown verbatim by --help."""
+
+  def __init__(self, *args, **kwargs):
+    kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+    super().__init__(*args, **kwargs)
+
+  def error(self, message):
+    # argparse: "argument --steps: invalid int value: 'x'" -> "--steps: invalid int value: 'x'"
+    message = re.sub(r"^argument ([^:]+): ", r"\1: ", one_line(message))
+    self.exit(2, f"{self.prog}: {message}; see --help\n")
