@@ -128,6 +128,26 @@ def flag_error(exc: BaseException, flag_names, prefix: str = "--") -> str | None
 
 # -- argparse (the benchmark suites) ----------------------------------------------------------
 
+def positive_int(text: str) -> int:
+  """argparse type: an integer >= 1."""
+  try:
+    v = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+  if v < 1:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+  return v
+
+
+def scale_list(text: str) -> str:
+  """argparse type: comma-separated config scales (tiny,small,paper)."""
+  names = [t.strip() for t in str(text).split(",")]
+  bad = [n for n in names if n not in SCALES]
+  if bad or not names:
+    raise argparse.ArgumentTypeError(f"expected comma-separated scales of {'|'.join(SCALES)}, got {text!r}")
+  return ",".join(names)
+
+
 class ArgumentParser(argparse.ArgumentParser):
   """argparse with one-line errors (exit 2, no usage block) and the description and epilog
   (examples) shown verbatim by --help."""

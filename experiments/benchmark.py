@@ -9,7 +9,15 @@ Suites (each prints ratios against a reference measured in the same run):
   gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
          latency: the prepared one-shot run for a lent accelerator.
 
-Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
+Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`;
+`python -m experiments.benchmark <suite> --help` lists its flags.
+
+Examples:
+  python -m experiments.benchmark ops
+  python -m experiments.benchmark model --scale=tiny
+  python -m experiments.benchmark train --scales=tiny --steps=3
+  python -m experiments.benchmark step --compile-only
+  python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5
 """
 from __future__ import annotations
 
@@ -21,9 +29,13 @@ SUITES = ("ops", "model", "train", "data", "step", "gpu")
 
 def main(argv: list[str] | None = None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
+  if argv[:1] in (["-h"], ["--help"]):
+    print(__doc__.strip())
+    return 0
   if not argv or argv[0] not in SUITES:
-    print(f"usage: python -m experiments.benchmark {{{'|'.join(SUITES)}}} [flags]; got {argv[:1]}",
-          file=sys.stderr)
+    got = repr(argv[0]) if argv else "nothing"
+    print(f"suite: expected one of {'|'.join(SUITES)} (python -m experiments.benchmark <suite> [flags]; "
+          f"--help lists them), got {got}", file=sys.stderr)
     return 2
   module = importlib.import_module(f"experiments.benchmarks.{argv[0]}")
   return int(module.main(argv[1:]) or 0)

@@ -13,42 +13,75 @@ the tables.
 The defaults are sized to print the table on a 2-core CPU in minutes after the README's
 tiny training (2 sequences per task, all their windows, 10 DDIM steps); the paper's settings are
 `--num_steps=100 --num_samples=20` over the whole split (`--num_sequences=0`).
+
+Examples:
+  python -m experiments.evaluate --workdir=runs/hoi_tiny
+  python -m experiments.evaluate --workdir=runs/unified_tiny --tasks=hoi,hsi --num_sequences=4
+  python -m experiments.evaluate --workdir=runs/hoi_small --baseline_workdir=runs/hoi_small_regression
+  python -m experiments.evaluate --workdir=runs/hoi_paper --num_steps=100 --num_samples=20 --num_sequences=0
 """
 from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 
-from absl import app, flags
+from absl import flags
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "the training run to evaluate", required=True)
+from experiments import _cli
+
+# A private FlagValues: tests call `main` directly, beside other entry points' flags.
+FLAGS = flags.FlagValues()
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "the training run to evaluate (required)", flag_values=FLAGS)
 _BASELINES = flags.DEFINE_list("baseline_workdir", [], "further runs evaluated identically (e.g. the regression "
-                               "ablation), comma-separated")
-_STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the latest)")
-_NO_EMA = flags.DEFINE_bool("no_ema", False, "use the raw parameters instead of the EMA")
-_TASKS = flags.DEFINE_list("tasks", [], "tasks to evaluate (default: the run's config.data.tasks)")
-_SPLIT = flags.DEFINE_string("split", "test", "dataset split")
-_SEQS = flags.DEFINE_integer("num_sequences", 2, "test sequences per task (0: the whole split)")
+                               "ablation), comma-separated", flag_values=FLAGS)
+_STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the latest)", flag_values=FLAGS)
+_NO_EMA = flags.DEFINE_bool("no_ema", False, "use the raw parameters instead of the EMA", flag_values=FLAGS)
+_TASKS = flags.DEFINE_list("tasks", [], "tasks to evaluate (default: the run's config.data.tasks)", flag_values=FLAGS)
+_SPLIT = flags.DEFINE_string("split", "test", "dataset split", flag_values=FLAGS)
+_SEQS = flags.DEFINE_integer("num_sequences", 2, "test sequences per task (0: the whole split)", flag_values=FLAGS)
 _WINDOWS = flags.DEFINE_enum("windows", "sliding", ["sliding", "official"],
-                             "evaluation windows: every T-frame window tiling a sequence, or the official start only")
-_SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMOMO best-of; CHOIS repeats)")
-_REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol")
-_DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps (official 100)")
-_ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta")
-_GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)")
-_SEED = flags.DEFINE_integer("seed", 0, "sampling seed")
-_CHUNK = flags.DEFINE_integer("chunk", 32, "(window, sample) pairs per denoiser call")
-_OUT = flags.DEFINE_string("out", None, "output directory (default <workdir>/eval)")
-_NAME = flags.DEFINE_string("name", None, "output file stem (default eval_step<step>)")
+                             "evaluation windows: every T-frame window tiling a sequence, or the official start only", flag_values=FLAGS)
+_SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMOMO best-of; CHOIS repeats)", flag_values=FLAGS)
+_REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol", flag_values=FLAGS)
+_DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps (official 100)", flag_values=FLAGS)
+_ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
+_GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)", flag_values=FLAGS)
+_SEED = flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
+_CHUNK = flags.DEFINE_integer("chunk", 32, "(window, sample) pairs per denoiser call", flag_values=FLAGS)
+_OUT = flags.DEFINE_string("out", None, "output directory (default <workdir>/eval)", flag_values=FLAGS)
+_NAME = flags.DEFINE_string("name", None, "output file stem (default eval_step<step>)", flag_values=FLAGS)
 _EVALUATOR_DIR = flags.DEFINE_string("evaluator_dir", None, "motion-evaluator cache (default: "
-                                     "<parent of workdir>/evaluators)")
+                                     "<parent of workdir>/evaluators)", flag_values=FLAGS)
 
 
-def main(argv):
-  del argv
+def main(argv=None) -> int:
+  argv = list(sys.argv if argv is None else argv)
+  if _cli.wants_help(argv):
+    return _cli.print_help(__doc__, FLAGS)
+  err = _cli.parse_flags(FLAGS, argv)
+  if err:
+    return _cli.fail(err)
+  if not _WORKDIR.value:
+    return _cli.fail("--workdir: required: the training run to evaluate, e.g. --workdir=runs/hoi_tiny")
+  for d in [_WORKDIR.value] + list(_BASELINES.value):
+    if not os.path.isdir(d):
+      flag = "--workdir" if d == _WORKDIR.value else "--baseline_workdir"
+      return _cli.fail(f"{flag}: expected a training run directory, got {d!r} (no such directory)")
   from absl import logging
   logging.set_verbosity(logging.WARNING)
+  try:
+    return _evaluate()
+  except (ValueError, FileNotFoundError) as e:
+    msg = _cli.flag_error(e, list(FLAGS))
+    if msg is None:
+      raise
+    return _cli.fail(msg)
+
+
+def _evaluate() -> int:
   from uniinter_jax.eval import report
   t0 = time.perf_counter()
   settings = report.Settings(split=_SPLIT.value, num_sequences=_SEQS.value, windows=_WINDOWS.value, num_samples=_SAMPLES.value,
@@ -70,7 +103,8 @@ def main(argv):
     json.dump(result, f, indent=2)
   print(md)
   print(f"wrote {os.path.join(out, name)}.md and .json ({result['wall_s']:.0f} s)")
+  return 0
 
 
 if __name__ == "__main__":
-  app.run(main)
+  raise SystemExit(main())

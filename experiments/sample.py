@@ -1,8 +1,9 @@
-"""Sample motions from a trained run: `python -m experiments.sample --workdir=RUN --scene=scene.yaml`.
+"""Sample motions from a trained run: `python -m experiments.sample --workdir=RUN [--scene=scene.yaml]`.
 
 Conditions come from scene files (`--scene=a.yaml,b.json`, docs/sampling.md) or
 from dataset items (`--split=test --task=hoi --indices=0,1`: the run's data
-source, synthetic or official). Per item and sample k it writes, under --out:
+source, synthetic or official). With neither, the first test item of each of the
+run's datasets (its config.data.tasks). Per item and sample k it writes, under --out:
 
   <name>_s<k>.npz  joints f32[T, 22, 3] world metres in the item's own frame, text,
                    step, sampler settings (+ ground_truth f32[T, 22, 3] for dataset items)
@@ -12,6 +13,12 @@ source, synthetic or official). Per item and sample k it writes, under --out:
 
 Options: --num_samples --num_steps --eta --guidance=none|w --seed --step --no_ema
 --formats=npz,gif,glb[,mp4] --out (default <workdir>/samples).
+
+Examples:
+  python -m experiments.sample --workdir=runs/hoi_tiny
+  python -m experiments.sample --workdir=runs/hoi_tiny --scene=examples/scenes/carry_box.yaml --num_samples=2
+  python -m experiments.sample --workdir=runs/unified_tiny --split=test --task=hhi --indices=0,1,2
+  python -m experiments.sample --workdir=runs/hoi_tiny --scene=my_scene.yaml --guidance=2 --formats=npz,mp4
 """
 from __future__ import annotations
 
@@ -23,6 +30,8 @@ import sys
 import time
 
 from absl import flags
+
+from experiments import _cli
 
 # A private FlagValues: the flags do not clash with other entry points' in one process
 # (tests call `main` directly).
@@ -47,6 +56,9 @@ flags.DEFINE_list("formats", ["npz", "gif", "glb"], "outputs: npz, gif, mp4, glb
 flags.DEFINE_bool("quiet", False, "no progress lines", flag_values=FLAGS)
 
 FORMATS = ("npz", "gif", "mp4", "glb")
+# The library's argument names -> this command's flags (errors name the flag).
+_FLAG_ALIASES = {"guidance_weight": "guidance", "samples": "scene", "path": "scene", "scene": "scene"}
+DEFAULT_SPLIT = "test"
 
 
 @dataclasses.dataclass
@@ -81,7 +93,10 @@ def scene_items(paths, num_frames: int) -> list[Item]:
   from uniinter_jax.viz.animate import Entities
   out = []
   for p in paths:
-    loaded = scene_file.read_scene(p, num_frames=num_frames)
+    try:
+      loaded = scene_file.read_scene(p, num_frames=num_frames)
+    except (ValueError, FileNotFoundError, ImportError) as e:  # the file's own errors name it and the field
+      raise ValueError(f"--scene: {e}") from e
     s = loaded.sample
     out.append(Item(_safe(s.name), dataclasses.replace(s, partner_joints=None), Entities.from_sample(s, loaded),
                     f"scene:{p}", False))
@@ -156,11 +171,14 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
     raise ValueError(f"--formats: expected a non-empty list of {FORMATS}, got {list(formats)}")
   if "mp4" in formats and shutil.which("ffmpeg") is None:
     raise RuntimeError("--formats: mp4 needs ffmpeg on PATH; install ffmpeg or drop mp4 (the GIF needs only Pillow)")
-  if not scenes and not split:
-    raise ValueError("--scene / --split: give scene files (--scene=a.yaml) or dataset items (--split=test)")
   out = out or os.path.join(workdir, "samples")
   t0 = time.time()
   gen = Generator.from_workdir(workdir, step=step, ema=ema)
+  if not scenes and not split:
+    split = DEFAULT_SPLIT  # nothing chosen: the first test item of each of the run's datasets
+    if verbose:
+      print(f"no --scene or --split: sampling item {','.join(str(i) for i in indices)} of the run's {split} "
+            f"split, each of its datasets ({', '.join(gen.config.data.tasks)})", flush=True)
   T = gen.num_frames
   items = scene_items(scenes, T) if scenes else []
   if split:
@@ -211,21 +229,31 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
 
 def main(argv=None) -> int:
   argv = list(sys.argv if argv is None else argv)
-  FLAGS.unparse_flags()
-  try:
-    FLAGS(argv)
-  except flags.Error as e:
-    print(f"{e}\n\n{__doc__}", file=sys.stderr)
-    return 2
+  if _cli.wants_help(argv):
+    return _cli.print_help(__doc__, FLAGS)
+  err = _cli.parse_flags(FLAGS, argv)
+  if err:
+    return _cli.fail(err)
   if not FLAGS.workdir:
-    print("--workdir: required (a training run directory)", file=sys.stderr)
-    return 2
+    return _cli.fail("--workdir: required: a training run directory (config.json, checkpoints/), "
+                     "e.g. --workdir=runs/hoi_tiny")
+  if not os.path.isdir(FLAGS.workdir):
+    return _cli.fail(f"--workdir: expected a training run directory, got {FLAGS.workdir!r} (no such directory)")
   from absl import logging
   logging.set_verbosity(logging.WARNING)
-  run(FLAGS.workdir, scenes=FLAGS.scene, split=FLAGS.split, task=FLAGS.task, dataset=FLAGS.dataset,
-      indices=FLAGS.indices, data_root=FLAGS.data_root, num_samples=FLAGS.num_samples, num_steps=FLAGS.num_steps,
-      eta=FLAGS.eta, guidance=parse_guidance(FLAGS.guidance), seed=FLAGS.seed, out=FLAGS.out, step=FLAGS.step,
-      ema=not FLAGS.no_ema, formats=FLAGS.formats, verbose=not FLAGS.quiet)
+  try:
+    guidance = parse_guidance(FLAGS.guidance)
+    run(FLAGS.workdir, scenes=FLAGS.scene, split=FLAGS.split, task=FLAGS.task, dataset=FLAGS.dataset,
+        indices=FLAGS.indices, data_root=FLAGS.data_root, num_samples=FLAGS.num_samples,
+        num_steps=FLAGS.num_steps, eta=FLAGS.eta, guidance=guidance, seed=FLAGS.seed, out=FLAGS.out,
+        step=FLAGS.step, ema=not FLAGS.no_ema, formats=FLAGS.formats, verbose=not FLAGS.quiet)
+  except (ValueError, FileNotFoundError, RuntimeError) as e:
+    msg = _cli.flag_error(e, _FLAG_ALIASES) or _cli.flag_error(e, list(FLAGS))
+    if msg is None:
+      raise
+    for lib, flag in _FLAG_ALIASES.items():
+      msg = msg.replace(f"--{lib}:", f"--{flag}:", 1) if msg.startswith(f"--{lib}:") else msg
+    return _cli.fail(msg)
   return 0
 
 

@@ -14,6 +14,7 @@ import json
 import sys
 import time
 
+from experiments import _cli
 from experiments.benchmarks import _measure
 
 
@@ -34,10 +35,11 @@ def _loader_rate(scale: str, workers: int, batches: int) -> dict:
 
 
 def main(argv: list[str]) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark data")
-  p.add_argument("--scales", default="tiny")
+  p = _cli.ArgumentParser(prog="python -m experiments.benchmark data", description=__doc__.strip(),
+    epilog="Examples:\n  python -m experiments.benchmark data --scales=tiny --workers=2\n  python -m experiments.benchmark data --scales=tiny,small --batches=40\n")
+  p.add_argument("--scales", default="tiny", type=_cli.scale_list)
   p.add_argument("--workers", type=int, default=2)
-  p.add_argument("--batches", type=int, default=20)
+  p.add_argument("--batches", type=_cli.positive_int, default=20)
   p.add_argument("--train-steps", type=int, default=3)
   p.add_argument("--worker", nargs=2, metavar=("SCALE", "WORKERS"), help=argparse.SUPPRESS)
   a = p.parse_args(argv)

@@ -29,6 +29,7 @@ import os
 import sys
 import time
 
+from experiments import _cli
 from experiments.benchmarks import _measure
 
 MODULE = "experiments.benchmarks.gpu"
@@ -147,14 +148,15 @@ def markdown(results: dict) -> str:
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark gpu", description=__doc__.splitlines()[0])
-  p.add_argument("--scale", default="paper", help="config scale: paper (default), small, tiny (the test)")
-  p.add_argument("--steps", type=int, default=5)
+  p = _cli.ArgumentParser(prog="python -m experiments.benchmark gpu", description=__doc__.strip(),
+    epilog="Examples:\n  python -m experiments.benchmark gpu\n  python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5   # a CPU smoke test\n  python -m experiments.benchmark gpu --max-batch=32 --attention=cudnn\n")
+  p.add_argument("--scale", default="paper", choices=_cli.SCALES, help="config scale: paper (default), small, tiny (the test)")
+  p.add_argument("--steps", type=_cli.positive_int, default=5)
   p.add_argument("--ddim-steps", type=int, default=100)
   p.add_argument("--no-ddim", action="store_true")
   p.add_argument("--attention", default="chunked", help="auto, xla, cudnn or chunked")
   p.add_argument("--chunk", type=int, default=2048, help="query block of the chunked attention")
-  p.add_argument("--max-batch", type=int, default=64)
+  p.add_argument("--max-batch", type=_cli.positive_int, default=64)
   p.add_argument("--peak-tflops", type=float, default=0.0, help="dense bf16 peak; 0: from the device kind")
   p.add_argument("--out", default="runs/benchmarks")
   p.add_argument("--worker", choices=("step", "ddim"), help=argparse.SUPPRESS)

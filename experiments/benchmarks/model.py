@@ -32,6 +32,8 @@ import jax.numpy as jnp
 from uniinter_jax import models
 from uniinter_jax.models import Denoiser, ModelConfig
 
+from experiments import _cli
+
 PAPER_SCALES = ("paper", "paper_w16")
 
 
@@ -234,15 +236,16 @@ def _print_report(label, cfg, batch, r):
 
 
 def main(argv: list[str]) -> int:
-  parser = argparse.ArgumentParser(prog="python -m experiments.benchmark model")
+  parser = _cli.ArgumentParser(prog="python -m experiments.benchmark model", description=__doc__.strip(),
+         epilog="Examples:\n  python -m experiments.benchmark model --scale=tiny\n  python -m experiments.benchmark model --scale=paper --compile --no-time\n  python -m experiments.benchmark model --scale=small --compare --batch=2\n")
   parser.add_argument("--scale", required=True, choices=models.preset_names())
-  parser.add_argument("--batch", type=int, default=2)
+  parser.add_argument("--batch", type=_cli.positive_int, default=2)
   parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
   parser.add_argument("--remat", action="store_true")
   parser.add_argument("--attention", default="auto", choices=("auto", "xla", "cudnn", "chunked"))
   parser.add_argument("--chunk", type=int, default=1024, help="query block for --attention=chunked")
   parser.add_argument("--representation", default="heatmap", choices=("heatmap", "regression"))
-  parser.add_argument("--repeats", type=int, default=3)
+  parser.add_argument("--repeats", type=_cli.positive_int, default=3)
   parser.add_argument("--compare", action="store_true",
                       help="also time bfloat16, remat and chunked attention against this baseline")
   parser.add_argument("--compile", dest="do_compile", action="store_true",

@@ -22,6 +22,7 @@ import sys
 
 import numpy as np
 
+from experiments import _cli
 from experiments.benchmarks import _measure
 
 T, K, G = 40, 22, 48
@@ -139,10 +140,11 @@ def check_agreement(batch: int) -> dict:
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark ops", description=__doc__.splitlines()[0])
+  p = _cli.ArgumentParser(prog="python -m experiments.benchmark ops", description=__doc__.strip(),
+    epilog="Examples:\n  python -m experiments.benchmark ops\n  python -m experiments.benchmark ops --batch=4 --repeats=3\n")
   p.add_argument("--batch", type=int, default=1, help="samples for the heatmap case (reference included)")
   p.add_argument("--our-batches", type=str, default="1,4", help="extra batch sizes for ours only")
-  p.add_argument("--repeats", type=int, default=5)
+  p.add_argument("--repeats", type=_cli.positive_int, default=5)
   p.add_argument("--worker", nargs=2, metavar=("CASE", "IMPL"), help=argparse.SUPPRESS)
   a = p.parse_args(argv)
   if a.worker:

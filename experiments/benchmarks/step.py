@@ -37,6 +37,7 @@ import json
 import sys
 import time
 
+from experiments import _cli
 from experiments.benchmarks import _measure
 
 MODULE = "experiments.benchmarks.step"
@@ -174,10 +175,11 @@ def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compil
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark step", description=__doc__.splitlines()[0])
+  p = _cli.ArgumentParser(prog="python -m experiments.benchmark step", description=__doc__.strip(),
+    epilog="Examples:\n  python -m experiments.benchmark step --compile-only\n  python -m experiments.benchmark step --faithful-steps 1 --breakdown --ddim-steps 10\n  python -m experiments.benchmark step --variants=optimised --microbatches=2\n")
   p.add_argument("--variants", default="faithful,optimised")
-  p.add_argument("--batch", type=int, default=2)
-  p.add_argument("--steps", type=int, default=3)
+  p.add_argument("--batch", type=_cli.positive_int, default=2)
+  p.add_argument("--steps", type=_cli.positive_int, default=3)
   p.add_argument("--breakdown", action="store_true", help="also forward / forward+backward of the optimised step")
   p.add_argument("--opt-remat", action="store_true", help="optimised variant with remat=True")
   p.add_argument("--microbatches", type=int, default=0,

@@ -12,6 +12,7 @@ import json
 import sys
 import time
 
+from experiments import _cli
 from experiments.benchmarks import _measure
 
 
@@ -52,9 +53,10 @@ def _worker(scale: str, steps: int) -> dict:
 
 
 def main(argv: list[str]) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark train")
-  p.add_argument("--scales", default="tiny,small")
-  p.add_argument("--steps", type=int, default=3)
+  p = _cli.ArgumentParser(prog="python -m experiments.benchmark train", description=__doc__.strip(),
+    epilog="Examples:\n  python -m experiments.benchmark train\n  python -m experiments.benchmark train --scales=tiny --steps=5\n")
+  p.add_argument("--scales", default="tiny,small", type=_cli.scale_list)
+  p.add_argument("--steps", type=_cli.positive_int, default=3)
   p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
   a = p.parse_args(argv)
   if a.worker:

@@ -48,12 +48,71 @@ def test_round_trip_joints(tmp_path, seed):
   assert b.motion.shape == (6, 6 + 3 * 21) and abs(b.frame_time - 1 / 30) < 1e-7
   assert b.parents == written.parents
   np.testing.assert_allclose(b.offsets, written.offsets, atol=1e-6)
-  # offsets: rest directions scaled to the (constant) bone lengths = REST_OFFSETS here
-  np.testing.assert_allclose(_to_skeleton_order(b, b.offsets[None])[0], sk.REST_OFFSETS, atol=1e-5)
+  # offsets: the clip's own first-frame bones (written to 6 decimals: 1e-6 m)
+  bones0 = np.array([joints[0, j] - joints[0, p] if p >= 0 else np.zeros(3) for j, p in enumerate(sk.PARENTS)])
+  np.testing.assert_allclose(_to_skeleton_order(b, b.offsets[None])[0], bones0, rtol=0, atol=1e-6)
   out = _to_skeleton_order(b, bvh.bvh_forward_kinematics(b))
   err = np.linalg.norm(out - joints, axis=-1).max()
   assert err < 1e-3, err
   assert err < 1e-5, err  # in fact exact to the text precision
+
+
+def _foreign_offsets(seed=7):
+  """A 22-joint skeleton of other proportions and rest directions than SMPL's: every bone
+  turned by up to ~50 degrees and scaled by 0.7-1.4."""
+  rng = np.random.default_rng(seed)
+  turn = Rotation.from_rotvec(rng.normal(0.0, 0.5, (22, 3))).as_matrix()
+  return np.einsum("jab,jb->ja", turn, np.asarray(sk.REST_OFFSETS, np.float64)) * rng.uniform(0.7, 1.4, (22, 1))
+
+
+def test_rigid_clip_with_foreign_rest_directions_round_trips(tmp_path):
+  """Default offsets from the clip's own first frame: a rigid clip plays back exactly,
+  whatever its rest directions (the SMPL rest directions would not: > 1 mm here)."""
+  offsets = _foreign_offsets()
+  joints = _motion(5, T=20, scale=0.5, offsets=offsets)
+  lengths = np.linalg.norm(joints[:, 1:] - joints[:, list(sk.PARENTS[1:])], axis=-1)
+  assert np.ptp(lengths, axis=0).max() < 1e-12  # rigid
+  bvh.joints_to_bvh(joints, tmp_path / "m.bvh")
+  b = bvh.read_bvh(tmp_path / "m.bvh")
+  err = np.linalg.norm(_to_skeleton_order(b, bvh.bvh_forward_kinematics(b)) - joints, axis=-1)
+  # The file's 6 decimals (offsets 5e-7 m per bone over chains of <= 8 bones, angles 5e-7
+  # degrees over < 2 m of lever) and the float32 FK output (|x| < 4 m: 5e-7 m) bound the
+  # error by ~1e-5 m, two orders below the 1 mm asked for.
+  assert err.max() < 1e-5, err.max()
+  smpl = bvh.default_offsets(joints, rest_offsets=sk.REST_OFFSETS)
+  bvh.joints_to_bvh(joints, tmp_path / "smpl.bvh", offsets=smpl)
+  b = bvh.read_bvh(tmp_path / "smpl.bvh")
+  err_smpl = np.linalg.norm(_to_skeleton_order(b, bvh.bvh_forward_kinematics(b)) - joints, axis=-1)
+  assert err_smpl.max() > 1e-3, err_smpl.max()  # the test tells the two defaults apart
+
+
+def test_nearly_rigid_clip_round_trips_under_a_millimetre(tmp_path):
+  """Bone lengths varying by < 0.001 mm (motion capture): median lengths, first-frame
+  directions, under 1 mm everywhere."""
+  joints = _motion(6, T=30, scale=0.5, offsets=_foreign_offsets(8))
+  rng = np.random.default_rng(1)
+  # Stretch each bone by < 1e-6 m per frame: move each joint along its bone, children with it.
+  stretched = joints.copy()
+  for j in range(1, 22):
+    p = sk.PARENTS[j]
+    d = joints[:, j] - joints[:, p]
+    delta = (rng.uniform(-4.9e-7, 4.9e-7, (joints.shape[0], 1)) * d / np.linalg.norm(d, axis=-1, keepdims=True))
+    sub = [c for c in range(j, 22) if c == j or _is_descendant(c, j)]
+    stretched[:, sub] += delta[:, None]
+  lengths = np.linalg.norm(stretched[:, 1:] - stretched[:, list(sk.PARENTS[1:])], axis=-1)
+  assert 0 < np.ptp(lengths, axis=0).max() < 1e-6
+  bvh.joints_to_bvh(stretched, tmp_path / "m.bvh")
+  b = bvh.read_bvh(tmp_path / "m.bvh")
+  err = np.linalg.norm(_to_skeleton_order(b, bvh.bvh_forward_kinematics(b)) - stretched, axis=-1)
+  assert err.max() < 1e-3, err.max()
+
+
+def _is_descendant(c, j):
+  while c >= 0:
+    c = sk.PARENTS[c]
+    if c == j:
+      return True
+  return False
 
 
 def test_round_trip_with_given_offsets(tmp_path):

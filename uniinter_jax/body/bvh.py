@@ -148,14 +148,30 @@ def _check_joints(name: str, joints, J: int | None = None) -> np.ndarray:
 
 
 def default_offsets(joints: np.ndarray, parents: Sequence[int] = sk.PARENTS,
-                    rest_offsets: np.ndarray = sk.REST_OFFSETS) -> np.ndarray:
-  """Rest offsets f64[J, 3]: `rest_offsets` directions scaled to the mean bone lengths of `joints`."""
+                    rest_offsets: np.ndarray | None = None) -> np.ndarray:
+  """Rest offsets f64[J, 3] taken from the input itself.
+
+  Each bone's length is its median over the frames; its direction is the bone's direction
+  in the first frame where it has a length (so the rest pose is the clip's own first frame:
+  a clip whose bones are rigid plays back exactly, whatever its skeleton's proportions and
+  rest directions). With `rest_offsets` (e.g. `skeleton.REST_OFFSETS`, the SMPL T-pose) the
+  directions come from it instead; joint positions then round-trip exactly only where the
+  input's bone directions at a branching joint (pelvis, spine3) match those rest directions.
+  """
   p = _check_joints("joints", joints, len(parents))
   out = np.zeros((len(parents), 3))
   for j, par in enumerate(parents):
-    if par >= 0:
-      length = np.linalg.norm(p[:, j] - p[:, par], axis=-1).mean()
-      out[j] = _unit(np.asarray(rest_offsets[j], np.float64)) * length
+    if par < 0:
+      continue
+    bone = p[:, j] - p[:, par]
+    lengths = np.linalg.norm(bone, axis=-1)
+    length = float(np.median(lengths))
+    if rest_offsets is not None:
+      direction = _unit(np.asarray(rest_offsets[j], np.float64))
+    else:
+      nonzero = np.flatnonzero(lengths > 1e-9)
+      direction = _unit(bone[nonzero[0]]) if nonzero.size else _unit(np.asarray(sk.REST_OFFSETS[j], np.float64))
+    out[j] = direction * length
   return out
 
 
@@ -169,8 +185,10 @@ def joints_to_bvh(joints: np.ndarray, path: str | os.PathLike, fps: float = 30.0
     path: output .bvh file.
     fps: frames per second (> 0).
     offsets: f[22, 3] rest offsets from the parent (the BVH OFFSETs, the rest
-      pose that zero rotations reproduce); default: `skeleton.REST_OFFSETS`
-      directions scaled to the mean bone lengths of `joints`.
+      pose that zero rotations reproduce); default `default_offsets(joints)`: the
+      clip's own first-frame bone directions at its median bone lengths, so rigid
+      input plays back exactly (pass `default_offsets(joints, rest_offsets=
+      skeleton.REST_OFFSETS)` for an SMPL T-pose rest).
     parents, names: the skeleton (default SMPL-22).
   Returns:
     the written BVH (as `read_bvh` would return it, before rounding to text).

@@ -6,6 +6,14 @@ subject starts, and any combination of objects (moving rigid meshes), a partner
 goal. See docs/sampling.md for the format and examples/scenes/carry_box.yaml
 for an example. Frame: world metres, y up, 30 fps (as every `Sample`).
 
+Tracks (the partner's joints, object poses) may come at any frame rate: the file's `fps`
+(default 30), or a track's own `fps`. They are resampled onto the model's 30 fps
+(`uniinter_jax.data.resample`: linear for positions and joints, slerp for rotations) and
+must last the `frames` output frames. The partner may also be a HumanML3D new_joints file
+(`humanml3d: x.npy`, 20 fps unless `fps` says otherwise) or an AMASS-style .npz (`amass:
+x.npz` with `body_model: your SMPL-family model file`; z up, its own frame rate), read by
+`uniinter_jax.data.motion_files`.
+
     sample = load_scene("examples/scenes/carry_box.yaml", num_frames=40)
     loaded = read_scene(path, num_frames=40)   # + the meshes, for GLB export
 
@@ -32,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from uniinter_jax import skeleton as sk
+from uniinter_jax.data import resample
 from uniinter_jax.data.sample import FPS, TASKS, Entity, Sample
 
 DEFAULT_OBJECT_POINTS = 1000
@@ -150,6 +159,10 @@ def _number(ctx: _Ctx, field: str, value: Any, *, positive: bool = False) -> flo
   if positive and value <= 0:
     raise ctx.error(field, f"expected a number > 0, got {value!r}")
   return float(value)
+
+
+def _positive(ctx: _Ctx, field: str, value: Any) -> float:
+  return _number(ctx, field, value, positive=True)
 
 
 def _count(ctx: _Ctx, field: str, value: Any) -> int:
@@ -280,8 +293,11 @@ def _broadcast(ctx: _Ctx, field: str, x: np.ndarray, T: int) -> np.ndarray:
   return x
 
 
-def _poses(ctx: _Ctx, field: str, spec: Any, T: int) -> tuple[np.ndarray, np.ndarray]:
-  """(rotation f64[T, 3, 3], translation f64[T, 3]) from a poses spec (default: identity, origin)."""
+def _poses(ctx: _Ctx, field: str, spec: Any, T: int, fps: float = FPS) -> tuple[np.ndarray, np.ndarray]:
+  """(rotation f64[T, 3, 3], translation f64[T, 3]) from a poses spec (default: identity, origin).
+
+  Tracks at another frame rate (the spec's `fps`, else the file's `fps`) are resampled to
+  T frames at 30 fps: translations linearly, rotations by slerp."""
   if spec is None:
     return np.repeat(np.eye(3)[None], T, 0), np.zeros((T, 3))
   fmt = None
@@ -289,9 +305,12 @@ def _poses(ctx: _Ctx, field: str, spec: Any, T: int) -> tuple[np.ndarray, np.nda
     spec = {"file": spec}
   if not isinstance(spec, dict):
     raise ctx.error(field, f"expected a file path or a mapping with rotation / translation, got {spec!r}")
-  unknown = set(spec) - {"file", "rotation", "translation", "rotation_format"}
+  unknown = set(spec) - {"file", "rotation", "translation", "rotation_format", "fps"}
   if unknown:
-    raise ctx.error(field, f"unknown keys {sorted(unknown)}; expected file, rotation, translation, rotation_format")
+    raise ctx.error(field, f"unknown keys {sorted(unknown)}; expected file, rotation, translation, rotation_format, "
+                    f"fps")
+  if "fps" in spec:
+    fps = _positive(ctx, f"{field}.fps", spec["fps"])
   fmt = spec.get("rotation_format")
   if "file" in spec:
     full = ctx.resolve(f"{field}.file", spec["file"])
@@ -323,12 +342,26 @@ def _poses(ctx: _Ctx, field: str, spec: Any, T: int) -> tuple[np.ndarray, np.nda
     raise ctx.error(f"{field}.translation", f"expected [x, y, z] or [T, 3] numbers, got {trans_v!r}") from None
   if trans.ndim not in (1, 2) or trans.shape[-1] != 3 or not np.all(np.isfinite(trans)):
     raise ctx.error(f"{field}.translation", f"expected finite [x, y, z] or [T, 3] (metres), got shape {trans.shape}")
-  return _broadcast(ctx, f"{field}.rotation", rot, T), _broadcast(ctx, f"{field}.translation", trans.reshape(-1, 3), T)
+  trans = trans.reshape(-1, 3)
+  if fps != FPS:
+    rot = _resampled(ctx, f"{field}.rotation", rot, fps, T, resample.resample_rotations)
+    trans = _resampled(ctx, f"{field}.translation", trans, fps, T, resample.resample_positions)
+  return _broadcast(ctx, f"{field}.rotation", rot, T), _broadcast(ctx, f"{field}.translation", trans, T)
+
+
+def _resampled(ctx: _Ctx, field: str, x: np.ndarray, fps: float, T: int, fn) -> np.ndarray:
+  """A track at `fps` on T frames at 30 fps (a single frame is static and stays as it is)."""
+  if x.shape[0] == 1:
+    return x
+  try:
+    return fn(x, fps, FPS, T, name="the track")
+  except ValueError as e:
+    raise ctx.error(field, f"a track at {fps:g} fps resampled to {FPS:g}: {e}") from None
 
 
 # ---------------------------------------------------------------------- entities
 
-def _objects(ctx: _Ctx, spec: Any, T: int, rng: np.random.Generator) -> list[PosedMesh | Any]:
+def _objects(ctx: _Ctx, spec: Any, T: int, rng: np.random.Generator, fps: float = FPS) -> list[PosedMesh | Any]:
   if not isinstance(spec, list):
     raise ctx.error("objects", f"expected a list of objects, got {type(spec).__name__}")
   out = []
@@ -344,7 +377,7 @@ def _objects(ctx: _Ctx, spec: Any, T: int, rng: np.random.Generator) -> list[Pos
     name = str(o.get("name", f"object{i}"))
     mesh = _mesh(ctx, f"{f}.mesh", o["mesh"])
     n = _count(ctx, f"{f}.points", o.get("points", DEFAULT_OBJECT_POINTS))
-    rot, trans = _poses(ctx, f"{f}.poses", o.get("poses"), T)
+    rot, trans = _poses(ctx, f"{f}.poses", o.get("poses"), T, fps)
     rest = _sample_surface(mesh, n, rng)
     pts = np.einsum("tij,nj->tni", rot, rest) + trans[:, None, :]
     out.append((PosedMesh(name, mesh, rot.astype(np.float32), trans.astype(np.float32)),
@@ -352,32 +385,66 @@ def _objects(ctx: _Ctx, spec: Any, T: int, rng: np.random.Generator) -> list[Pos
   return out
 
 
-def _partner(ctx: _Ctx, spec: Any, T: int, seed: int) -> tuple[np.ndarray, Entity]:
+PARTNER_KEYS = ("joints", "humanml3d", "amass", "body_model", "up", "fps", "points", "name")
+
+
+def _partner(ctx: _Ctx, spec: Any, T: int, seed: int, fps: float = FPS) -> tuple[np.ndarray, Entity]:
+  """The partner's joints f32[T, 22, 3] at 30 fps (from our joints, HumanML3D new_joints or an
+  AMASS-style .npz posed with the user's body model, at any frame rate) and its points."""
+  from uniinter_jax.data import motion_files
   if isinstance(spec, str):
     spec = {"joints": spec}
-  if not isinstance(spec, dict) or "joints" not in spec:
-    raise ctx.error("partner", f"expected a joints file path or {{joints: path, points: N}}, got {spec!r}")
-  unknown = set(spec) - {"joints", "points", "name"}
+  sources = [k for k in ("joints", "humanml3d", "amass") if isinstance(spec, dict) and k in spec]
+  if not isinstance(spec, dict) or len(sources) != 1:
+    raise ctx.error("partner", f"expected a joints file path or a mapping with exactly one of joints, humanml3d or "
+                    f"amass (and fps, points, name), got {spec!r}")
+  unknown = set(spec) - set(PARTNER_KEYS)
   if unknown:
-    raise ctx.error("partner", f"unknown keys {sorted(unknown)}; expected joints, points, name")
-  full = ctx.resolve("partner.joints", spec["joints"])
-  if full.endswith(".npz"):
-    with np.load(full) as z:
-      if "joints" not in z.files:
-        raise ctx.error("partner.joints", f"{full}: expected key 'joints', got {sorted(z.files)}")
-      j = np.asarray(z["joints"], np.float64)
-  elif full.endswith(".npy"):
-    j = np.asarray(np.load(full), np.float64)
+    raise ctx.error("partner", f"unknown keys {sorted(unknown)}; expected some of {PARTNER_KEYS}")
+  kind = sources[0]
+  field = f"partner.{kind}"
+  full = ctx.resolve(field, spec[kind])
+  src_fps = _positive(ctx, "partner.fps", spec["fps"]) if "fps" in spec else None
+  if kind == "amass":
+    if "body_model" not in spec:
+      raise ctx.error("partner.body_model", "required with amass: your SMPL / SMPL+H / SMPL-X model file "
+                      "(.npz or .pkl), relative to the scene file")
+    body = ctx.resolve("partner.body_model", spec["body_model"])
+    up = spec.get("up", "z")
+    try:
+      j, src = motion_files.read_amass(full, body, fps=src_fps, up=up)
+    except (ValueError, FileNotFoundError) as e:
+      raise ctx.error(field, str(e)) from None
+  elif kind == "humanml3d":
+    try:
+      j, src = motion_files.read_humanml3d(full)
+    except (ValueError, FileNotFoundError) as e:
+      raise ctx.error(field, str(e)) from None
+    src = src_fps or src
   else:
-    raise ctx.error("partner.joints", f"expected a .npz (key 'joints') or .npy of f32[T, 22, 3], got {full}")
+    if full.endswith(".npz"):
+      with np.load(full) as z:
+        if "joints" not in z.files:
+          raise ctx.error(field, f"{full}: expected key 'joints', got {sorted(z.files)}")
+        j = np.asarray(z["joints"], np.float64)
+    elif full.endswith(".npy"):
+      j = np.asarray(np.load(full), np.float64)
+    else:
+      raise ctx.error(field, f"expected a .npz (key 'joints') or .npy of f32[T, 22, 3], got {full}")
+    src = src_fps or fps
   if j.ndim == 2:
     j = j[None]
   if j.ndim != 3 or j.shape[1:] != (sk.NUM_JOINTS, 3) or not np.all(np.isfinite(j)):
-    raise ctx.error("partner.joints", f"{full}: expected finite f32[T, 22, 3] world metres, got shape {j.shape}")
+    raise ctx.error(field, f"{full}: expected finite f32[T, 22, 3] world metres, got shape {j.shape}")
   if j.shape[0] == 1:
     j = np.repeat(j, T, 0)
+  elif src != FPS:
+    try:
+      j = resample.resample_positions(j, src, FPS, T, name=full)
+    except ValueError as e:
+      raise ctx.error(field, f"a track at {src:g} fps resampled to {FPS:g}: {e}") from None
   elif j.shape[0] < T:
-    raise ctx.error("partner.joints", f"{full}: expected at least {T} frames (or 1, static), got {j.shape[0]}")
+    raise ctx.error(field, f"{full}: expected at least {T} frames (or 1, static), got {j.shape[0]}")
   j = j[:T]
   n = _count(ctx, "partner.points", spec.get("points", DEFAULT_PARTNER_POINTS))
   from uniinter_jax.body.surrogate import surrogate_points
@@ -470,9 +537,7 @@ def read_scene(path: str, *, num_frames: int) -> LoadedScene:
                     "(it fixes the grid origin)")
   start = _vector(ctx, "start", data["start"])
   facing = _number(ctx, "facing", data.get("facing", 0.0))
-  fps = data.get("fps", FPS)
-  if fps != FPS:
-    raise ctx.error("fps", f"expected {FPS} (the model's frame rate), got {fps!r}")
+  fps = _positive(ctx, "fps", data.get("fps", FPS))  # the tracks' frame rate; each track may set its own
   T = _count(ctx, "frames", data.get("frames", int(num_frames)))
   if T < int(num_frames):
     raise ctx.error("frames", f"expected >= num_frames = {num_frames} (the model's window), got {T}")
@@ -484,8 +549,8 @@ def read_scene(path: str, *, num_frames: int) -> LoadedScene:
   if not isinstance(name, str) or not name:
     raise ctx.error("name", f"expected a non-empty string, got {name!r}")
 
-  objects = _objects(ctx, data["objects"], T, rng) if data.get("objects") is not None else []
-  partner = _partner(ctx, data["partner"], T, seed) if data.get("partner") is not None else None
+  objects = _objects(ctx, data["objects"], T, rng, fps) if data.get("objects") is not None else []
+  partner = _partner(ctx, data["partner"], T, seed, fps) if data.get("partner") is not None else None
   scene = _scene(ctx, data["scene"], rng) if data.get("scene") is not None else None
   goal = _vector(ctx, "goal", data["goal"]).astype(np.float32) if data.get("goal") is not None else None
 
