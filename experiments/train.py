@@ -102,7 +102,11 @@ def main(argv=None) -> int:
     argv, _ = _cli.expand_config_flag(argv)
   except ValueError as e:
     return _cli.fail(e)
-  err = _cli.parse_flags(FLAGS, argv)
+  saved, sys.argv = sys.argv, argv  # ml_collections reads the --config.* overrides from sys.argv
+  try:
+    err = _cli.parse_flags(FLAGS, argv)
+  finally:
+    sys.argv = saved
   if err:
     return _cli.fail(err)
   try:

@@ -86,8 +86,13 @@ def test_sample_cli_scene_files_and_dataset_items(workdir, tmp_path):
 def test_sample_cli_errors(workdir, tmp_path, capsys, monkeypatch):
   assert sample_cli.main(["sample", "--num_steps=2"]) == 2
   assert "--workdir" in capsys.readouterr().err
-  with pytest.raises(ValueError, match="--scene / --split"):
-    sample_cli.run(workdir)
+  assert sample_cli.main(["sample", f"--workdir={tmp_path / 'nothing'}"]) == 2
+  assert "--workdir: expected a training run directory" in capsys.readouterr().err
+  assert sample_cli.main(["sample", f"--workdir={workdir}", f"--scene={tmp_path / 'missing.yaml'}", "--quiet"]) == 2
+  err = capsys.readouterr().err
+  assert err.count("\n") == 1 and err.startswith("--scene: path: scene file not found")
+  assert sample_cli.main(["sample", f"--workdir={workdir}", "--guidance=strong"]) == 2
+  assert capsys.readouterr().err.startswith("--guidance: expected 'none' or a number")
   with pytest.raises(ValueError, match="--formats"):
     sample_cli.run(workdir, scenes=[EXAMPLE], formats=("npz", "png"))
   with pytest.raises(ValueError, match=r"--task/--dataset: no dataset of the run matches task='hhi'"):
@@ -98,3 +103,16 @@ def test_sample_cli_errors(workdir, tmp_path, capsys, monkeypatch):
   monkeypatch.setattr(sample_cli.shutil, "which", lambda name: None)
   with pytest.raises(RuntimeError, match="ffmpeg"):
     sample_cli.run(workdir, scenes=[EXAMPLE], formats=("npz", "mp4"))
+
+
+def test_sample_with_only_the_workdir_samples_the_first_test_item_of_each_dataset(workdir, tmp_path, capsys):
+  out = str(tmp_path / "out")
+  assert sample_cli.main(["sample", f"--workdir={workdir}", "--num_steps=2", "--formats=npz", f"--out={out}"]) == 0
+  said = capsys.readouterr().out
+  assert "no --scene or --split: sampling item 0 of the run's test split" in said
+  assert sorted(os.listdir(out)) == ["synthetic_hoi_test_00000_s0.npz"]  # the run's one task, hoi; item 0
+  z = np.load(os.path.join(out, "synthetic_hoi_test_00000_s0.npz"))
+  assert str(z["source"]) == "dataset:synthetic/test/0" and z["joints"].shape == (T, 22, 3)
+  from uniinter_jax.train import data as data_lib
+  (ds,) = data_lib.datasets(tiny_run_config("hoi", T), "synthetic", None, "test")
+  assert str(z["text"]) == ds[0].text

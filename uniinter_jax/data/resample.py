@@ -126,7 +126,8 @@ def resample_rotations(R, src_fps: float, dst_fps: float = 30.0, num_frames: int
   i0, f = _positions(m.shape[0], src_fps, dst_fps, F, name)
   i1 = np.minimum(i0 + 1, m.shape[0] - 1)
   q = _matrix_to_quat(m)
+  q0, q1 = q[i0], q[i1]
   f = f.reshape((-1,) + (1,) * (m.ndim - 3))
-  out = _quat_to_matrix(slerp(q[i0], q[i1], np.broadcast_to(f, q.shape[:-1])))
+  out = _quat_to_matrix(slerp(q0, q1, np.broadcast_to(f, q0.shape[:-1])))
   exact = (f == 0.0).reshape((-1,) + (1,) * (m.ndim - 1))
   return np.where(exact, m[i0], out)  # output frames on a source frame: that frame, untouched
