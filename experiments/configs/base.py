@@ -77,7 +77,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
 
   c.data = ml_collections.ConfigDict()
   c.data.root = ""  # empty: $UNIINTER_DATA or the synthetic benchmark
-  c.data.source = "auto"  # auto | synthetic | official
+  c.data.source = "auto"  # auto | synthetic | official | motion
   c.data.tasks = TASK_MIX[task]
   c.data.include_compound = False  # synthetic only
   c.data.mixing = "task"  # task (1:1:1) | official (dataset repeats)
@@ -97,6 +97,9 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.data.text_encoder = "auto"
   c.data.text_weights = ""  # clip: ViT-B-32.pt or an .npz of its state dict
   c.data.text_cache = ""
+  # source=motion: a HumanML3D-layout folder at data.root (docs/data.md), solo text-to-motion.
+  c.data.motion_format = "humanml3d"  # humanml3d (new_joints .npy, 20 fps) | amass (.npz posed with body_model)
+  c.data.body_model = ""  # amass: the user's SMPL / SMPL+H / SMPL-X model file
 
   if scale in ("tiny", "small"):
     # T = 16 frames of the synthetic benchmark's 60: a fixed crop (the official start

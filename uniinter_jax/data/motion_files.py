@@ -10,7 +10,8 @@
 
 `read_motion(path, ...)` picks the reader from the file and resamples to `fps` (default
 the model's 30) with `resample.resample_positions` (linear: joints are positions).
-`MotionFile` is a `Sample`-level view for the training pipeline (`motion_samples`).
+`MotionDataset` serves a folder of such files in the HumanML3D layout (`list_motion_files`)
+as training or test samples (`config.data.source = "motion"`).
 """
 from __future__ import annotations
 
@@ -165,8 +166,90 @@ def read_motion(path: str | os.PathLike, *, format: str | None = None, fps: floa
 
 @dataclasses.dataclass(frozen=True)
 class MotionFile:
-  """One motion file and its caption, for `motion_samples`."""
+  """One motion file and its caption (`MotionDataset`)."""
   path: str
   text: str
-  format: str | None = None
-  fps: float | None = None
+  name: str = ""
+
+
+MOTION_FORMATS = ("humanml3d", "amass")
+
+
+def _first_caption(path: str) -> str:
+  """HumanML3D texts/<id>.txt: one 'caption#tokens#start#end' per line; the first caption."""
+  with open(path) as f:
+    for line in f:
+      caption = line.split("#", 1)[0].strip()
+      if caption:
+        return caption
+  raise ValueError(f"path: {path}: expected at least one caption line ('caption#tokens#start#end')")
+
+
+def list_motion_files(root: str | os.PathLike, split: str, format: str = "humanml3d") -> list[MotionFile]:
+  """The files of one split of a motion-capture corpus in the HumanML3D layout.
+
+  Layout (HumanML3D's own; AMASS-style files take the place of new_joints):
+    <root>/<split>.txt             one motion id per line (train.txt, val.txt, test.txt)
+    <root>/new_joints/<id>.npy     format humanml3d: f32[T, 22, 3], 20 fps, y up
+    <root>/amass/<id>.npz          format amass: poses, trans, betas, mocap_framerate
+    <root>/texts/<id>.txt          captions, 'caption#tokens#start#end' per line (the first is used)
+  """
+  if format not in MOTION_FORMATS:
+    raise ValueError(f"format: expected one of {MOTION_FORMATS}, got {format!r}")
+  root = os.fspath(root)
+  split_file = os.path.join(root, f"{split}.txt")
+  if not os.path.isfile(split_file):
+    raise FileNotFoundError(f"data.root: no split file {split_file} (expected <root>/{split}.txt listing motion ids; "
+                            f"the HumanML3D layout, docs/data.md)")
+  with open(split_file) as f:
+    ids = [line.strip() for line in f if line.strip()]
+  sub, ext = ("new_joints", ".npy") if format == "humanml3d" else ("amass", ".npz")
+  out = []
+  for i in ids:
+    path = os.path.join(root, sub, i + ext)
+    text = os.path.join(root, "texts", i + ".txt")
+    for p in (path, text):
+      if not os.path.isfile(p):
+        raise FileNotFoundError(f"data.root: {split_file} lists {i!r} but {p} is missing")
+    out.append(MotionFile(path, _first_caption(text), i))
+  if not out:
+    raise ValueError(f"data.root: {split_file} lists no motion ids")
+  return out
+
+
+class MotionDataset:
+  """Motion files as training / test samples: `len`, `[i] -> Sample`, `dataset`, `task`.
+
+  Each file is one subject's motion (read by `read_motion` and resampled to 30 fps) with its
+  caption and no other entity: an empty UIV, text-to-motion. `task` labels it for the
+  task mixing (default "hsi": a person in an empty scene).
+  """
+
+  def __init__(self, files, *, format: str = "humanml3d", body_model=None, task: str = "hsi",
+               dataset: str = "motion", min_frames: int = 1):
+    from uniinter_jax.data.sample import TASKS
+    if format not in MOTION_FORMATS:
+      raise ValueError(f"format: expected one of {MOTION_FORMATS}, got {format!r}")
+    if task not in TASKS:
+      raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
+    if format == "amass" and body_model is None:
+      raise ValueError("body_model: required for AMASS-style files: the SMPL / SMPL+H / SMPL-X model file")
+    self.files = list(files)
+    self.format, self.task, self.dataset, self.min_frames = format, task, dataset, int(min_frames)
+    if format == "amass" and not hasattr(body_model, "num_joints"):
+      from uniinter_jax.body import smpl
+      body_model = smpl.load_model(body_model)
+    self.body_model = body_model
+
+  def __len__(self) -> int:
+    return len(self.files)
+
+  def __getitem__(self, i: int):
+    from uniinter_jax.data.sample import Sample
+    f = self.files[int(i)]
+    joints = read_motion(f.path, format=self.format, body_model=self.body_model)
+    if joints.shape[0] < self.min_frames:
+      raise ValueError(f"path: {f.path}: {joints.shape[0]} frames at 30 fps, expected at least {self.min_frames} "
+                       f"(the model's window)")
+    return Sample(joints=joints.astype(np.float32), text=f.text, task=self.task, dataset=self.dataset,
+                  name=f.name or os.path.splitext(os.path.basename(f.path))[0]).validate()

@@ -13,23 +13,28 @@ SYNTHETIC_POINTS = {"max_human_points": 512, "max_object_points": 256, "max_scen
                     "max_dynamic_scene_points": 0}
 
 
+# Solo motion files have no entities: one masked padding point per channel.
+MOTION_POINTS = {"max_human_points": 1, "max_object_points": 1, "max_scene_points": 1, "max_dynamic_scene_points": 0}
+SOURCES = ("auto", "synthetic", "official", "motion")
+
+
 def resolve_source(config) -> tuple[str, str | None]:
-  """('synthetic' | 'official', data root or None)."""
+  """('synthetic' | 'official' | 'motion', data root or None)."""
   root = config.data.root or os.environ.get("UNIINTER_DATA") or None
   source = config.data.source
-  if source not in ("auto", "synthetic", "official"):
-    raise ValueError(f"data.source: expected auto, synthetic or official, got {source!r}")
+  if source not in SOURCES:
+    raise ValueError(f"data.source: expected one of {', '.join(SOURCES)}, got {source!r}")
   if source == "auto":
     source = "official" if root else "synthetic"
-  if source == "official" and not root:
-    raise ValueError("data.source=official needs data.root (or $UNIINTER_DATA)")
+  if source in ("official", "motion") and not root:
+    raise ValueError(f"data.source={source} needs data.root (or $UNIINTER_DATA)")
   return source, root
 
 
 def pipeline_config(config, source: str) -> pipeline.PipelineConfig:
   d = config.data
   kw = {}
-  defaults = SYNTHETIC_POINTS if source == "synthetic" else {}
+  defaults = SYNTHETIC_POINTS if source == "synthetic" else MOTION_POINTS if source == "motion" else {}
   for f in SYNTHETIC_POINTS:
     v = int(d[f])
     if v >= 0:
@@ -49,6 +54,13 @@ def datasets(config, source: str, root: str | None, split: str = "train") -> lis
                                     num_frames=max(int(config.data.synthetic_frames), int(config.model.num_frames), 40),
                                     seed=int(config.data.synthetic_seed), tasks=tuple(tasks))
     return list(synthetic.make_datasets(cfg, split).values())
+  if source == "motion":  # a HumanML3D-layout folder of motion files (data.motion_format, data.body_model)
+    from uniinter_jax.data import motion_files
+    fmt = str(config.data.get("motion_format", "humanml3d"))
+    files = motion_files.list_motion_files(root, split, fmt)
+    return [motion_files.MotionDataset(files, format=fmt, body_model=str(config.data.get("body_model", "")) or None,
+                                       task=tasks[0] if len(tasks) == 1 else "hsi", dataset=f"motion_{fmt}",
+                                       min_frames=int(config.model.num_frames))]
   from uniinter_jax.data import official
   out = []
   for task in tasks:
@@ -102,6 +114,8 @@ def make_loader(config, *, batch_size: int, process_index: int = 0, process_coun
     desc = (f"data: no data root given, training on the synthetic benchmark "
             f"({', '.join(sorted({d.task for d in ds}))}, {len(ds[0])} sequences per task; other humans' "
             f"bodies: capsule surrogate)")
+  elif source == "motion":
+    desc = f"data: motion files from {root}: " + ", ".join(f"{d.dataset}({len(d)}, task {d.task})" for d in ds)
   else:
     desc = f"data: official datasets from {root}: " + ", ".join(f"{d.dataset}({len(d)})" for d in ds)
     if any(d.task == "hhi" for d in ds):
