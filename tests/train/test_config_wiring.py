@@ -18,8 +18,13 @@ def test_loss_fused_from_config(variant):
   assert loss.fused and loss.variant == variant
 
 
-def test_num_microbatches_reaches_the_step(tmp_path):
+def test_num_microbatches_reaches_the_step(tmp_path, monkeypatch):
   c = small_config(num_microbatches=3)  # batch 2 does not split in 3
   c.data.text_encoder = "hash"
-  with pytest.raises(ValueError, match="num_microbatches: expected a divisor of the batch size 2, got 3"):
+  # The loop refuses it up front, naming the config field ...
+  with pytest.raises(ValueError, match=r"train\.num_microbatches: expected a divisor of train\.batch_size = 2, got 3"):
     loop.train(c, str(tmp_path / "run"), verbose=False)
+  # ... and without that check the value still reaches the step, which refuses it too.
+  monkeypatch.setattr(loop, "check_train_config", lambda config: None)
+  with pytest.raises(ValueError, match="num_microbatches: expected a divisor of the batch size 2, got 3"):
+    loop.train(c, str(tmp_path / "run2"), verbose=False)
