@@ -1,17 +1,25 @@
 """Benchmarks: `python -m experiments.benchmark <suite> [flags]`.
 
 Suites (each prints ratios against a reference measured in the same run):
-  ops    UIV construction, Gaussian heatmap targets and decoding (issue 2).
-  model  denoiser parameters, FLOPs, forward / forward+backward time and memory (issue 3).
-  train  training samples/s and peak memory for tiny and small (issue 5).
-  data   the host pipeline's samples/s next to training samples/s (issue 4).
-  step   paper_w16 full training step, faithful vs optimised, and DDIM (issue 8).
+  ops    UIV construction, Gaussian heatmap targets and decoding.
+  model  denoiser parameters, FLOPs, forward / forward+backward time and memory.
+  train  training samples/s and peak memory for tiny and small.
+  data   the host pipeline's samples/s next to training samples/s.
+  step   paper_w16 full training step, faithful vs optimised, and DDIM.
   gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
-         latency: the prepared one-shot run for a lent accelerator (issue 8).
+         latency: the prepared one-shot run for a lent accelerator.
   official  ours against the official PyTorch code (--src=DIR, the user's checkout) in one
-         invocation, alternating fresh processes: paper_w16 step and DDIM call (issue 15).
+         invocation, alternating fresh processes: paper_w16 step and DDIM call.
 
-Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`.
+Each suite lives in `experiments/benchmarks/<suite>.py` and exposes `main(argv)`;
+`python -m experiments.benchmark <suite> --help` lists its flags.
+
+Examples:
+  python -m experiments.benchmark ops
+  python -m experiments.benchmark model --scale=tiny
+  python -m experiments.benchmark train --scales=tiny --steps=3
+  python -m experiments.benchmark step --compile-only
+  python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5
 """
 from __future__ import annotations
 
@@ -23,9 +31,13 @@ SUITES = ("ops", "model", "train", "data", "step", "gpu", "official")
 
 def main(argv: list[str] | None = None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
+  if argv[:1] in (["-h"], ["--help"]):
+    print(__doc__.strip())
+    return 0
   if not argv or argv[0] not in SUITES:
-    print(f"usage: python -m experiments.benchmark {{{'|'.join(SUITES)}}} [flags]; got {argv[:1]}",
-          file=sys.stderr)
+    got = repr(argv[0]) if argv else "nothing"
+    print(f"suite: expected one of {'|'.join(SUITES)} (python -m experiments.benchmark <suite> [flags]; "
+          f"--help lists them), got {got}", file=sys.stderr)
     return 2
   module = importlib.import_module(f"experiments.benchmarks.{argv[0]}")
   return int(module.main(argv[1:]) or 0)

@@ -1,4 +1,4 @@
-"""`python -m experiments.benchmark official` (issue 15) on a tiny stand-in of the official
+"""`python -m experiments.benchmark official` on a tiny stand-in of the official
 code: a package written here with the same interface as the official modules the command
 imports (models.UNet4D / Diffusion, train.GaussianVoxel / motion_to_vec, utils.make_optimizer,
 configs.cfg; train.py imports modules that are not installed, as the official one does).

@@ -1,4 +1,4 @@
-"""The official code's side of `python -m experiments.benchmark official` (issue 15).
+"""The official code's side of `python -m experiments.benchmark official`.
 
 Run by that command under the user's PyTorch interpreter (`--python`), one case per fresh
 process; prints one JSON line. It imports the user's checkout of the official Uni-Inter code

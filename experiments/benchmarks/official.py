@@ -1,4 +1,4 @@
-"""Ours against the official PyTorch code, in one invocation (issue 15).
+"""Ours against the official PyTorch code, in one invocation.
 
   python -m experiments.benchmark official --src=DIR [--python=PYTORCH_PYTHON] [--rounds=2]
       [--steps=3] [--batch=2] [--ddim-steps=5] [--cases=step,ddim] [--scale=paper_w16]

@@ -1,4 +1,4 @@
-"""Full training step at `paper_w16` (issue 8): `python -m experiments.benchmark step [flags]`.
+"""Full training step at `paper_w16`: `python -m experiments.benchmark step [flags]`.
 
   python -m experiments.benchmark step [--variants=faithful,optimised] [--batch=2] [--steps=3]
       [--breakdown] [--ddim-steps=3] [--no-ddim] [--compile-only]
@@ -27,7 +27,7 @@ calls (jitted as one scan, timed after compilation: --ddim-repeats runs after th
 the first alone with 0); seconds per call x 100 gives the 100-step figure (scaled, not run
 in full, unless --ddim-steps=100). `--variants=` runs the DDIM case alone.
 Ratios against the official code come only from `python -m experiments.benchmark official`,
-which runs both sides in the same invocation (issue 15); this suite compares our two paths.
+which runs both sides in the same invocation; this suite compares our two paths.
 """
 from __future__ import annotations
 
@@ -37,6 +37,7 @@ import json
 import sys
 import time
 
+from experiments import _cli
 from experiments.benchmarks import _measure
 
 MODULE = "experiments.benchmarks.step"
@@ -170,10 +171,11 @@ def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compil
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark step", description=__doc__.splitlines()[0])
+  p = _cli.ArgumentParser(prog="python -m experiments.benchmark step", description=__doc__.strip(),
+    epilog="Examples:\n  python -m experiments.benchmark step --compile-only\n  python -m experiments.benchmark step --faithful-steps 1 --breakdown --ddim-steps 10\n  python -m experiments.benchmark step --variants=optimised --microbatches=2\n")
   p.add_argument("--variants", default="faithful,optimised")
-  p.add_argument("--batch", type=int, default=2)
-  p.add_argument("--steps", type=int, default=3)
+  p.add_argument("--batch", type=_cli.positive_int, default=2)
+  p.add_argument("--steps", type=_cli.positive_int, default=3)
   p.add_argument("--breakdown", action="store_true", help="also forward / forward+backward of the optimised step")
   p.add_argument("--opt-remat", action="store_true", help="optimised variant with remat=True")
   p.add_argument("--microbatches", type=int, default=0,

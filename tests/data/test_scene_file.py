@@ -1,4 +1,4 @@
-"""Scene files (issue 6): JSON / YAML -> Sample, primitives, poses, partner, scene, errors."""
+"""Scene files: JSON / YAML -> Sample, primitives, poses, partner, scene, errors."""
 from __future__ import annotations
 
 import json
@@ -121,7 +121,8 @@ def test_rotation_formats_agree(tmp_path):
     ({"text": None}, r"text: required"),
     ({"start": None}, r"start: required"),
     ({"start": [0, 1]}, r"start: expected 3 finite numbers"),
-    ({"fps": 25}, r"fps: expected 30"),
+    ({"fps": 0}, r"fps: expected a number > 0"),
+    ({"fps": "fast"}, r"fps: expected a finite number"),
     ({"frames": 2}, r"frames: expected >= num_frames = 4"),
     ({"task": "dance"}, r"task: expected one of"),
     ({"colour": "red"}, r"colour: unknown field"),

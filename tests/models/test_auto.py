@@ -1,4 +1,4 @@
-"""The 'auto' implementation switches (issue 15): resolved by backend, deterministic, the same
+"""The 'auto' implementation switches: resolved by backend, deterministic, the same
 function as the explicit choice, and the faithful path still selectable."""
 from __future__ import annotations
 

@@ -90,7 +90,7 @@ def test_init_params_torch_default_distribution_and_seed():
   assert not np.allclose(conv["kernel"], v3["params"]["enc0_res0"]["conv1"]["conv"]["kernel"])
 
 
-# ---------------------------------------------------------------- hoisted conditioning (issue 15)
+# ---------------------------------------------------------------- hoisted conditioning
 @pytest.mark.parametrize("representation", ["heatmap", "regression"])
 def test_conditioning_once_equals_the_one_shot_call(representation):
   from uniinter_jax.models.sampling import apply_with_conditioning, conditioning
