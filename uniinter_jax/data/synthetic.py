@@ -45,7 +45,7 @@ import trimesh
 from uniinter_jax import skeleton as sk
 from uniinter_jax.data import _motion as mo
 from uniinter_jax.data.sample import TASKS, Entity, Sample
-from uniinter_jax.eval import metrics
+from uniinter_jax import contact
 
 SPLITS = {"train": 0, "test": 1, "probe": 2}
 _TASK_IDS = {t: i for i, t in enumerate(TASKS)}
@@ -338,7 +338,7 @@ def _subject_start(rng):
 
 def _contact(joints: np.ndarray, points: np.ndarray, radius: float = 0.10) -> np.ndarray:
   """bool[T, 2] (left, right) wrist within `radius` of any point f[T, N, 3]."""
-  return metrics.hand_contact(joints, points, threshold=radius)
+  return contact.hand_contact(joints, points, threshold=radius)
 
 
 def _world(xz, yaw, local):
