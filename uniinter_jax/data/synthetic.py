@@ -42,10 +42,10 @@ import dataclasses
 import numpy as np
 import trimesh
 
+from uniinter_jax import contact
 from uniinter_jax import skeleton as sk
 from uniinter_jax.data import _motion as mo
 from uniinter_jax.data.sample import TASKS, Entity, Sample
-from uniinter_jax import contact
 
 SPLITS = {"train": 0, "test": 1, "probe": 2}
 _TASK_IDS = {t: i for i, t in enumerate(TASKS)}
