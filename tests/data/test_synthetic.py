@@ -82,12 +82,20 @@ def test_skeleton_plausible(task):
 
 @pytest.mark.parametrize("task", ("hoi", "hsi"))
 def test_walking_speed(task):
-  for i in range(6):
+  walked = 0
+  for i in range(len(_DS[task])):
     j = _DS[task][i].joints
     v = np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=1) * 30.0
+    if task == "hoi" and _DS[task].probe_mode(i) is not None:  # the probe: a standing reach
+      assert v.max() < 1e-6
+      continue
+    walked += 1
     assert (v > 0.5).sum() >= 10
-    assert 0.8 < np.median(v[v > 0.5]) < 1.5
+    # speeds 1.0-1.3 m/s; the shortest walks (0.3 m) spend most of their moving frames in the
+    # 0.3 s ramp up and the 2.5 m/s^2 ramp down, so their median over moving frames is lower
+    assert 0.7 < np.median(v[v > 0.5]) < 1.5
     assert v.max() < 2.0
+  assert walked >= 6
 
 
 def test_feet_planted_while_walking():
@@ -113,6 +121,10 @@ def test_hoi_contact_while_carrying():
     s = _DS["hoi"][i]
     obj = s.objects[0].points
     moved = np.linalg.norm(obj - obj[:1], axis=-1).max(-1) > 0.01
+    if _DS["hoi"].probe_mode(i) is not None:  # the probe: a static box touched with one hand
+      m = _DS["hoi"].probe_mode(i)
+      assert not moved.any() and s.contact[:, m].any() and not s.contact[:, 1 - m].any()
+      continue
     assert moved.sum() >= 5, "the object is carried"
     wrists = s.joints[:, list(skeleton.WRISTS)]
     d = np.linalg.norm(wrists[:, :, None] - obj[:, None], axis=-1).min(-1)

@@ -737,13 +737,13 @@ def _probe_hsi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sam
   left = np.array([np.cos(yaw0), -np.sin(yaw0)])  # the subject's left (+x when facing +z)
   name, (w, h, d) = str(rng.choice(["table", "chair"])), (rng.uniform(0.4, 0.6), rng.uniform(0.45, 0.75),
                                                           rng.uniform(0.3, 0.45))
-  ahead = rng.uniform(0.6, 0.75)
+  ahead = rng.uniform(0.5, 0.6)
   c = start + fwd * (ahead + d / 2)
   # square footprint, axis-aligned in the subject's frame: equal detours on both sides
   box = _Box(float(c[0]), float(c[1]), max(w, d) / 2, max(w, d) / 2, h, name)
-  goal = start + fwd * rng.uniform(1.7, 1.9)
+  goal = start + fwd * rng.uniform(1.45, 1.6)
   side = 1.0 if mode == 0 else -1.0
-  r = max(w, d) / 2 + 0.35
+  r = max(w, d) / 2 + 0.45
   plan = mo.Plan.standing(T, start, yaw0)
   mo.walk(plan, [start, start + fwd * 0.25 + left * side * 0.2 * r, c + left * side * r, goal], 0, speed)
   joints = mo.forward_kinematics(plan, scale)
@@ -759,16 +759,16 @@ def _probe_hoi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sam
   scale, _ = _subject_scale_speed(rng)
   start, yaw0 = _subject_start(rng)
   fwd = np.array([np.sin(yaw0), np.cos(yaw0)])
-  wd, hgt = rng.uniform(0.3, 0.4), rng.uniform(0.8, 0.95) * scale
+  wd, hgt = rng.uniform(0.3, 0.4), rng.uniform(0.95, 1.05) * scale
   local = _mesh_points(_box_mesh((wd, hgt, wd), (0.0, hgt / 2, 0.0)), cfg.object_points, rng)
-  obj_xz = start + fwd * (0.38 * scale + wd / 2)
+  obj_xz = start + fwd * (0.25 * scale + wd / 2)
   obj = _world(obj_xz, yaw0, local)
   plan = mo.Plan.standing(T, start, yaw0)
   joints = mo.forward_kinematics(plan, scale)
   side = 0 if mode == 0 else 1
   off = (0.08 if side == 0 else -0.08)
-  # the top face of the box, a little to the chosen hand's side, reached from frame 1 to 13
-  target = _world(obj_xz, yaw0, np.array([off, hgt + 0.03, -0.02]))
+  # the top face of the box, near its edge and a little to the chosen hand's side, reached from frame t0 to t0 + 12
+  target = _world(obj_xz, yaw0, np.array([off, hgt + 0.03, -wd / 2 + 0.06]))  # near edge of the top
   t0 = int(rng.integers(0, 3))
   joints = mo.arm_ik(joints, side, np.broadcast_to(target, (T, 3)), mo.ramp(T, t0, t0 + 12), plan.yaw)
   objs = np.broadcast_to(obj, (T,) + obj.shape).astype(np.float32)
