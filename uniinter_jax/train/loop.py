@@ -13,6 +13,7 @@ import signal
 import time
 
 import jax
+import ml_collections
 import numpy as np
 
 from uniinter_jax.models import count_params
@@ -138,8 +139,9 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
   """
   impl = setup_lib.implementation(config)  # the 'auto' switches, resolved for this backend
   if config.train.get("num_microbatches", 1) != impl["num_microbatches"]:  # 'auto' -> its int
-    config = config.copy_and_resolve_references()
-    config.train.num_microbatches = impl["num_microbatches"]
+    values = config.to_dict()
+    values["train"]["num_microbatches"] = impl["num_microbatches"]
+    config = ml_collections.ConfigDict(values)
   check_train_config(config)
   os.makedirs(workdir, exist_ok=True)
   setup = Setup.from_config(config)
