@@ -27,7 +27,9 @@ HALF_EXTENT = np.array([2.4, 1.2, 2.4])
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
   wd = str(tmp_path_factory.mktemp("run"))
-  save_untrained_run(wd, tiny_run_config("hoi", T), step=3)
+  # an untrained official-path model: random logits, so samples differ by seed (with the
+  # joint-wise skip an untrained model's U-Net is zero and every sample is the grid centre)
+  save_untrained_run(wd, tiny_run_config("hoi", T, input_skip="none"), step=3)
   return wd
 
 

@@ -87,7 +87,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.train.log_every = 100
   c.train.stop_at = 0  # > 0: stop (with a checkpoint) at this step, e.g. to test resume
   c.train.async_checkpoints = False
-  c.train.log_grad_shares = False  # True: each loss term's gradient norm / share at the first and last step
+  c.train.log_grad_shares = False  # True: each loss term's gradient norm / share at the first and last step (<workdir>/grad_shares.jsonl)
   # > 1: accumulate the gradient over slices of the batch (less memory); 'auto': one sample at a
   # time on CPU when a sample's motion volume is >= 100 MB (paper grids), else 1
   c.train.num_microbatches = _auto()

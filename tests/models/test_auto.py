@@ -142,6 +142,7 @@ def test_num_microbatches_auto():
   paper.model.grid_shape, paper.model.num_frames = (48, 48, 48), 40  # 389 MB per sample
   assert num_microbatches(paper, backend="cpu") == 2 and num_microbatches(paper, backend="gpu") == 1
   paper.model.representation = "regression"
+  paper.model.input_skip = "none"
   assert num_microbatches(paper, backend="cpu") == 1
   c.train.num_microbatches = "2"  # from the command line
   assert num_microbatches(c) == 2

@@ -19,6 +19,10 @@ def small_config(**train):
   c.model.blocks_per_level = (1,)
   c.model.attention_levels = ()
   c.model.cond_widths = (8, 16)
+  # the official path: with the joint-wise skip the U-Net's output conv starts at zero, so a
+  # first update leaves most parameters where they were and these tests could not tell
+  # agreeing paths from idle ones
+  c.model.input_skip = "none"
   c.diffusion.num_steps = 50
   c.diffusion.sigma = 0.5
   c.data.synthetic_sequences = 4

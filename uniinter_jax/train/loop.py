@@ -121,7 +121,7 @@ def memory_plan(config, setup: Setup, mesh, loader, *, limit_bytes: int | None =
     return fn.lower(abstract, batch).compile()
 
   return memory_lib.plan(compile_step, batch=int(config.train.batch_size),
-                         num_microbatches=int(config.train.get("num_microbatches", 1)),
+                         num_microbatches=setup_lib.num_microbatches(config),
                          state_bytes=memory_lib.tree_bytes(abstract),
                          grad_bytes=memory_lib.tree_bytes(abstract.params), limit_bytes=limit_bytes,
                          scale=str(config.get("name", "")))
@@ -215,7 +215,10 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
       while step < end:
         batch = sharding.host_batch_to_global(next(loader), mesh)
         if shares is not None and (step == 0 or step == end - 1):
-          logger.write(step, {k: float(v) for k, v in jax.device_get(shares(state, batch)).items()})
+          row = {"step": step, **{k: float(v) for k, v in jax.device_get(shares(state, batch)).items()}}
+          if jax.process_index() == 0:
+            with open(os.path.join(workdir, "grad_shares.jsonl"), "a") as f:
+              f.write(json.dumps(row) + "\n")
         state, metrics = p_step(state, batch)
         step += 1
         n_log += 1
