@@ -31,17 +31,14 @@ _SENS_TS = (10, 100, 500)
 
 
 def _snr_rows(gen):
+  """The matched-filter SNR of a heatmap run's diffusion space at `_TS` (None for regression)."""
   import numpy as np
 
   from uniinter_jax import diffusion
   s = gen.setup
-  if s.model.representation == "heatmap":
-    norm = s.target_scale * diffusion.heatmap_l2_norm(s.model.grid_shape, s.sigma)
-  else:  # joint coordinates in [-1, 1]: the spread of the synthetic test joints
-    norm = None
-  if norm is None:
+  if s.model.representation != "heatmap":
     return None
-  snr = diffusion.matched_filter_snr(s.schedule, norm)
+  snr = diffusion.matched_filter_snr(s.schedule, s.target_scale * diffusion.heatmap_l2_norm(s.model.grid_shape, s.sigma))
   return {"t": list(_TS), "snr": [float(snr[t]) for t in _TS], "fraction_above_1": float(np.mean(snr[1:] > 1))}
 
 

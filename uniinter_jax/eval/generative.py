@@ -121,7 +121,6 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
     gts = [np.asarray(m.joints[:T], np.float64) for m in modes]
     data_div = sum(spec.probs[i] * spec.probs[j] * np.linalg.norm(gts[i] - gts[j], axis=-1).mean() * 100.0
                    for i in range(len(gts)) for j in range(len(gts)) if i != j)
-    # two independent draws: the pair (i, j) and (j, i) both count; divide by P(i != j) + P(i = j) = 1
     per.append({"fractions": cov["fractions"].tolist(), "nearest_mode_cm": cov["nearest_mode_cm"],
                 "sample_diversity_cm": _pairwise_cm(x), "data_diversity_cm": float(data_div)})
   fr = np.array([p["fractions"] for p in per])
