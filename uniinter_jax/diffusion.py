@@ -97,15 +97,20 @@ def make_schedule(kind: str = "cosine", num_steps: int = 1000, **kwargs) -> Sche
   Returns:
     Schedule with float32 arrays (alpha_bar accumulated in float64 first).
   """
-  if kind == "cosine":
-    betas = cosine_betas(num_steps, **kwargs)
-  elif kind == "linear":
-    betas = linear_betas(num_steps, **kwargs)
-  else:
-    raise ValueError(f"make_schedule: kind must be 'cosine' or 'linear', got {kind!r}")
+  betas = schedule_betas(kind, num_steps, **kwargs)
   alphas_cumprod = np.cumprod(1.0 - betas)
   return Schedule(betas=jnp.asarray(betas, jnp.float32),
                   alphas_cumprod=jnp.asarray(alphas_cumprod, jnp.float32))
+
+
+def schedule_betas(kind: str = "cosine", num_steps: int = 1000, **kwargs) -> np.ndarray:
+  """The betas of `make_schedule(kind, num_steps, **kwargs)` as a float64 numpy array (usable
+  while tracing, e.g. for constants a module derives from the schedule)."""
+  if kind == "cosine":
+    return np.asarray(cosine_betas(num_steps, **kwargs), np.float64)
+  if kind == "linear":
+    return np.asarray(linear_betas(num_steps, **kwargs), np.float64)
+  raise ValueError(f"make_schedule: kind must be 'cosine' or 'linear', got {kind!r}")
 
 
 def _check_num_steps(num_steps: int) -> None:

@@ -97,6 +97,14 @@ class ModelConfig:
       'jointwise' (heatmap representation: `models.skip.JointwiseSkip` reads each joint's
       channel of x_t as evidence for its own logits; docs/deviations.md, "Joint-wise input skip").
     input_skip_kernel: odd tap length of the joint-wise skip's separable filter.
+    input_skip_likelihood: add each joint's log-likelihood given its own channel of x_t
+      (`models.skip.likelihood_logits`: the matched filter, the exact posterior of a joint at
+      a voxel centre under a uniform prior, tempered at high SNR) to the U-Net's logits, where
+      the joint-wise skip's gate is closed; heatmap representation only.
+    likelihood_schedule, likelihood_num_steps, likelihood_scale, likelihood_sigma: the
+      diffusion that the likelihood assumes (schedule kind, N, the effective target scale of
+      `diffusion.target_scale_for`, the heatmap sigma in voxels). `train.model_config` fills
+      them from `config.diffusion` when the likelihood is on.
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
@@ -123,6 +131,11 @@ class ModelConfig:
   conv_impl: str = AUTO
   input_skip: str = "none"
   input_skip_kernel: int = 3
+  input_skip_likelihood: bool = False
+  likelihood_schedule: str = "cosine"
+  likelihood_num_steps: int = 1000
+  likelihood_scale: float = 1.0
+  likelihood_sigma: float = 3.0
 
   def __post_init__(self):
     # Normalise list-valued fields (e.g. from ml_collections) to tuples so the config hashes.
@@ -246,6 +259,16 @@ class ModelConfig:
            "pass --config.model.input_skip=none for the regression ablation)", self.input_skip)
     if self.input_skip_kernel < 1 or self.input_skip_kernel % 2 == 0:
       fail("input_skip_kernel", "an odd int >= 1", self.input_skip_kernel)
+    if not isinstance(self.input_skip_likelihood, bool):
+      fail("input_skip_likelihood", "a bool", self.input_skip_likelihood)
+    if self.input_skip_likelihood and self.representation != "heatmap":
+      fail("input_skip_likelihood", "False with representation='regression' (it adds heatmap logits)",
+           self.input_skip_likelihood)
+    if self.likelihood_num_steps < 2:
+      fail("likelihood_num_steps", "an int >= 2", self.likelihood_num_steps)
+    if not (self.likelihood_scale > 0 and self.likelihood_sigma > 0):
+      fail("likelihood_scale" if not self.likelihood_scale > 0 else "likelihood_sigma", "> 0",
+           self.likelihood_scale if not self.likelihood_scale > 0 else self.likelihood_sigma)
     if not 0.0 <= self.dropout < 1.0:
       fail("dropout", "a rate in [0, 1)", self.dropout)
     factor = 2 ** num_levels

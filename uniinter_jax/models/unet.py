@@ -33,7 +33,7 @@ from uniinter_jax.models.conditioner import ConditionPyramid
 from uniinter_jax.models.config import ModelConfig
 from uniinter_jax.models.embeddings import TimeTextEmbedding
 from uniinter_jax.models.layers import Conv3d, Dense, GroupNorm
-from uniinter_jax.models.skip import JointwiseSkip
+from uniinter_jax.models.skip import JointwiseSkip, likelihood_logits
 
 
 def fold_motion(x: jax.Array) -> jax.Array:
@@ -107,6 +107,11 @@ class Denoiser(nn.Module):
       x_folded = x_t if channels_last else fold_motion(x_t)
       h = self._unet(x_folded.astype(dtype), emb, conds, train)
       logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(h)
+      if cfg.input_skip_likelihood:  # the U-Net's logits become the prior of the joint's posterior
+        logits = logits.astype(jnp.float32) + likelihood_logits(
+            x_folded, t, grid_shape=cfg.grid_shape, sigma=cfg.likelihood_sigma,
+            schedule=cfg.likelihood_schedule, num_steps=cfg.likelihood_num_steps,
+            scale=cfg.likelihood_scale)
       if cfg.input_skip == "jointwise":
         skip, unet_weight = JointwiseSkip(cfg.input_skip_kernel, name="input_skip")(x_folded, t)
         logits = unet_weight * logits.astype(jnp.float32) + skip

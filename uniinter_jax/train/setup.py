@@ -29,9 +29,19 @@ def _get(config, dotted: str, default=None):
 
 
 def model_config(config) -> ModelConfig:
-  """ModelConfig from `config.model` (every field of the dataclass), 'auto' switches kept."""
+  """ModelConfig from `config.model` (every field of the dataclass), 'auto' switches kept;
+  with `input_skip_likelihood`, the likelihood's diffusion fields come from `config.diffusion`."""
   values = config.model.to_dict() if hasattr(config.model, "to_dict") else dict(config.model)
-  return ModelConfig.from_dict(values)
+  model = ModelConfig.from_dict(values)
+  if model.input_skip_likelihood:  # the likelihood assumes this run's diffusion
+    d = config.diffusion
+    model = model.replace(
+        likelihood_schedule=str(d.schedule), likelihood_num_steps=int(d.num_steps),
+        likelihood_scale=diffusion.target_scale_for(str(d.get("target_norm", "sum")),
+                                                    float(d.target_scale), model.grid_shape,
+                                                    float(d.sigma)),
+        likelihood_sigma=float(d.sigma))
+  return model
 
 
 AUTO = "auto"
