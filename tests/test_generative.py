@@ -249,6 +249,62 @@ def test_xt_reaches_the_output():
   assert err < 0.1, err
 
 
+def test_samples_of_one_condition_cover_both_modes_of_a_bimodal_toy():
+  """Item 7's seed test at CI size. Conditions zeroed, 8^3 grid, 4 frames: every training x0
+  is one fixed pose A or the same pose 2 voxels along x (B), 50/50. After 150 Adam steps the
+  denoiser with the joint-wise skip samples (DDIM, 10 steps, 16 seeds) poses near A or B, not
+  their average 1 voxel from both, and both modes appear. A denoiser that ignores x_t returns
+  E[x0] = the average for every seed (spread 0); an ideal sampler puts 16 seeds in one mode
+  with probability 2^-15."""
+  cfg = _micro(input_skip="jointwise")
+  grid = Grid.like_paper(8)
+  sched = diffusion.make_schedule("cosine", 1000)
+  scale = diffusion.target_scale_for("l2", 1.0, grid.shape, 1.0)
+  model = Denoiser(cfg)
+  params = init_params(cfg, jax.random.key(0))
+  tx = optax.adam(3e-3)
+  opt = tx.init(params)
+  b = 8
+  uiv, text = jnp.zeros((16, 4, 8, 8, 8, 3)), jnp.zeros((16, cfg.text_dim))
+  pose_a = jnp.asarray(np.random.default_rng(0).uniform(2.0, 4.0, (4, 22, 3)).astype(np.float32))
+  shift = jnp.array([2.0, 0.0, 0.0])
+
+  def loss_fn(p, key):
+    kd, kt, kn = jax.random.split(key, 3)
+    vox = pose_a + jax.random.bernoulli(kd, 0.5, (b,))[:, None, None, None] * shift
+    t = jax.random.randint(kt, (b,), 1, 1000)
+    x0 = heatmap.gaussian_heatmap(grid.voxel_to_world(vox), grid, 1.0) * scale
+    pred = model.apply(p, diffusion.q_sample(sched, x0, t, jax.random.normal(kn, x0.shape)), t,
+                       uiv[:b], text[:b], train=True)
+    rec = jnp.mean(jnp.sum((pred * scale - x0) ** 2, axis=(-3, -2, -1)))
+    return jnp.mean(jnp.sum((heatmap.expected_voxel(pred) - vox) ** 2, -1)) + rec
+
+  @jax.jit
+  def step(p, opt, key):
+    g = jax.grad(loss_fn)(p, key)
+    u, opt = tx.update(g, opt, p)
+    return optax.apply_updates(p, u), opt
+
+  for i in range(150):
+    params, opt = step(params, opt, jax.random.key(i))
+
+  def denoise(x, t, keep):
+    del keep
+    return model.apply(params, x, t, uiv, text, train=False) * scale
+
+  x0 = jax.jit(lambda k: diffusion.ddim_sample(denoise, sched, (16, 4, 22, 8, 8, 8), k, num_steps=10))(
+      jax.random.key(123))
+  joints = heatmap.expected_voxel(x0 / scale)  # [16, 4, 22, 3]
+  to_a = jnp.linalg.norm(joints - pose_a, axis=-1).mean((1, 2))
+  to_b = jnp.linalg.norm(joints - pose_a - shift, axis=-1).mean((1, 2))
+  nearest = np.asarray(jnp.minimum(to_a, to_b))
+  assert nearest.max() < 0.75, nearest  # a mode, not the average (1 voxel from both)
+  in_a = int(jnp.sum(to_a < to_b))
+  assert 1 <= in_a <= 15, in_a  # both modes
+  spread = float(jnp.mean(jnp.linalg.norm(joints[:, None] - joints[None], axis=-1)))
+  assert spread > 0.5, spread
+
+
 # ------------------------------------------------------------------ probes
 @pytest.mark.parametrize("task", ["hsi", "hoi", "hhi"])
 def test_probe_modes_share_the_condition_and_the_rules_recover_them(task):
@@ -282,12 +338,27 @@ def test_probe_split_draws_each_mode_at_its_probability(task):
     np.testing.assert_allclose(s.joints, sy.probe_modes(cfg, task, i)[modes[i]].joints)
 
 
-def test_train_split_holds_probe_conditions():
+@pytest.mark.parametrize("split", ["train", "test"])
+def test_train_and_test_splits_show_each_probe_condition_in_every_mode(split):
   cfg = sy.SyntheticConfig(sequences_per_task=200)
-  ds = sy.SyntheticDataset(cfg, "train", "hsi")
-  frac = np.mean([ds.probe_mode(i) is not None for i in range(len(ds))])
-  assert abs(frac - sy.PROBE_FRACTION) < 4 * np.sqrt(sy.PROBE_FRACTION * (1 - sy.PROBE_FRACTION) / 200)
+  ds = sy.SyntheticDataset(cfg, split, "hsi")
+  modes = [ds.probe_mode(i) for i in range(len(ds))]
+  groups = [modes[2 * g:2 * g + 2] for g in range(len(ds) // 2)]
+  # a pair of samples is one probe condition in both modes, or two ordinary samples
+  assert all(sorted(m) == [0, 1] for m in groups if m[0] is not None)
+  assert all(m[1] is None for m in groups if m[0] is None)
+  probed = [g for g, m in enumerate(groups) if m[0] is not None]
+  # 100 groups, each a probe with probability PROBE_FRACTION: a 4-sigma binomial band
+  assert abs(len(probed) / 100 - sy.PROBE_FRACTION) < 4 * np.sqrt(sy.PROBE_FRACTION * (1 - sy.PROBE_FRACTION) / 100)
+  for g in probed[:3]:
+    a, b = ds[2 * g], ds[2 * g + 1]
+    assert a.text == b.text
+    for ea, eb in zip(a.scenes, b.scenes):
+      np.testing.assert_array_equal(ea.points, eb.points)
+    assert probes.mode_of("hsi", a.joints, a) == modes[2 * g] and probes.mode_of("hsi", b.joints, b) == modes[2 * g + 1]
   assert sy.SyntheticDataset(cfg, "train", "compound").probe_mode(0) is None
+  with pytest.raises(ValueError, match="probs must be equal"):
+    sy.ProbeSpec(("a", "b"), (0.3, 0.7))
 
 
 def test_mode_coverage_counts_modes_and_distances():

@@ -21,11 +21,14 @@ modes with known probabilities, the same text and the same UIV for every mode:
 
 Every mode diverges from the first frame on, and the condition (the scene, object or
 partner, and the first-frame pelvis that frames the grid) is the same for every mode, so
-no window of the sequence gives the mode away. The train and test splits draw a probe
-condition, with a random mode, for a fraction `PROBE_FRACTION` of their samples (a
-separate random stream, so the other samples are unchanged); the probe split holds the
-probe conditions only (`probe_modes(config, task, i)` gives every mode of condition i,
-`ds[i]` one mode drawn at its probability). The rules that tell the modes apart from
+no window of the sequence gives the mode away. In the train and test splits a fraction
+`PROBE_FRACTION` of the groups of len(modes) consecutive samples (2j, 2j + 1) are one probe
+condition shown once in every mode, in a random order (a separate random stream, so the other
+samples are unchanged): the data itself then holds the condition's modes at their (equal)
+probabilities, as a multimodal conditional should, instead of one arbitrary mode per
+condition that a model can only memorise. The probe split holds the probe conditions only
+(`probe_modes(config, task, i)` gives every mode of condition i, `ds[i]` one mode drawn at
+its probability). The rules that tell the modes apart from
 joints are in `uniinter_jax.eval.probes`.
 
 Contact labels: HOI/compound `contact` is "wrist within 0.10 m of an object
@@ -115,6 +118,13 @@ class ProbeSpec:
   modes: tuple[str, ...]
   probs: tuple[float, ...]
 
+  def __post_init__(self):
+    if len(self.modes) != len(self.probs) or len(self.modes) < 2:
+      raise ValueError(f"ProbeSpec: expected >= 2 modes with one probability each, got {self.modes}, {self.probs}")
+    if not np.allclose(self.probs, 1.0 / len(self.probs)):
+      # the train / test splits realise the probabilities by showing a condition once per mode
+      raise ValueError(f"ProbeSpec: probs must be equal (1 / {len(self.probs)} each), got {self.probs}")
+
 
 PROBES = {
     "hsi": ProbeSpec(("left", "right"), (0.5, 0.5)),
@@ -150,27 +160,35 @@ class SyntheticDataset:
     if not 0 <= i < len(self):
       raise IndexError(f"index {i} out of range for {len(self)} samples")
     if i not in self._cache:
-      ss = np.random.SeedSequence([int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], i])
-      coin = np.random.default_rng(np.random.SeedSequence(
-          [int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], i, 1]))
-      probe = self.task in PROBES and (self.split == "probe" or coin.uniform() < PROBE_FRACTION)
-      if probe:
-        spec = PROBES[self.task]
-        mode = int(coin.choice(len(spec.modes), p=spec.probs))
+      probe = self._probe(i)
+      if probe is not None:
+        ss, mode = probe
         s = _PROBE_GENERATORS[self.task](np.random.default_rng(ss), self.config, mode)
       else:
+        ss = np.random.SeedSequence([int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], i])
         s = _GENERATORS[self.task](np.random.default_rng(ss), self.config)
       self._cache[i] = dataclasses.replace(s, name=f"{self.task}_{self.split}_{i:05d}").validate()
     return self._cache[i]
 
+  def _probe(self, i: int):
+    """(the probe condition's SeedSequence, mode index) of sample i, or None (not a probe)."""
+    if self.task not in PROBES:
+      return None
+    spec, head = PROBES[self.task], [int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task]]
+    if self.split == "probe":  # condition i, one mode drawn at its probability
+      coin = np.random.default_rng(np.random.SeedSequence(head + [int(i), 1]))
+      return np.random.SeedSequence(head + [int(i)]), int(coin.choice(len(spec.modes), p=spec.probs))
+    n = len(spec.modes)
+    g = int(i) // n  # samples g n .. g n + n - 1: one condition, every mode once
+    coin = np.random.default_rng(np.random.SeedSequence(head + [g, 2]))
+    if (g + 1) * n > len(self) or not coin.uniform() < PROBE_FRACTION:
+      return None
+    return np.random.SeedSequence(head + [g, 3]), int(coin.permutation(n)[int(i) % n])
+
   def probe_mode(self, i: int) -> int | None:
     """The mode index of sample i when it is a probe condition, else None."""
-    coin = np.random.default_rng(np.random.SeedSequence(
-        [int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], int(i), 1]))
-    if self.task not in PROBES or not (self.split == "probe" or coin.uniform() < PROBE_FRACTION):
-      return None
-    spec = PROBES[self.task]
-    return int(coin.choice(len(spec.modes), p=spec.probs))
+    probe = self._probe(int(i))
+    return None if probe is None else probe[1]
 
   def __iter__(self):
     for i in range(len(self)):
