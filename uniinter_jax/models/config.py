@@ -100,7 +100,8 @@ class ModelConfig:
     input_skip_likelihood: add each joint's log-likelihood given its own channel of x_t
       (`models.skip.likelihood_logits`: the matched filter, the exact posterior of a joint at
       a voxel centre under a uniform prior, tempered at high SNR) to the U-Net's logits, where
-      the joint-wise skip's gate is closed; heatmap representation only.
+      the joint-wise skip's gate is closed; heatmap representation only. An ablation, off
+      everywhere: measured worse at the tiny scale (docs/results.md, "Generation").
     likelihood_schedule, likelihood_num_steps, likelihood_scale, likelihood_sigma: the
       diffusion that the likelihood assumes (schedule kind, N, the effective target scale of
       `diffusion.target_scale_for`, the heatmap sigma in voxels). `train.model_config` fills
