@@ -94,6 +94,15 @@ def print_help(doc: str, flag_values: flags.FlagValues) -> int:
   return 0
 
 
+def help_or_parse(doc: str, flag_values: flags.FlagValues, argv: list[str]) -> int | None:
+  """An entry point's start: prints the help (returns 0) or parses argv into `flag_values`
+  (returns None, or the exit status 2 after the one-line error)."""
+  if wants_help(argv):
+    return print_help(doc, flag_values)
+  err = parse_flags(flag_values, argv)
+  return fail(err) if err else None
+
+
 def parse_flags(flag_values: flags.FlagValues, argv: list[str]) -> str | None:
   """Parses argv into `flag_values`; returns None, or the one-line error."""
   flag_values.unparse_flags()

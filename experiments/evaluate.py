@@ -59,11 +59,9 @@ _EVALUATOR_DIR = flags.DEFINE_string("evaluator_dir", None, "motion-evaluator ca
 
 def main(argv=None) -> int:
   argv = list(sys.argv if argv is None else argv)
-  if _cli.wants_help(argv):
-    return _cli.print_help(__doc__, FLAGS)
-  err = _cli.parse_flags(FLAGS, argv)
-  if err:
-    return _cli.fail(err)
+  status = _cli.help_or_parse(__doc__, FLAGS, argv)
+  if status is not None:
+    return status
   if not _WORKDIR.value:
     return _cli.fail("--workdir: required: the training run to evaluate, e.g. --workdir=runs/hoi_tiny")
   for d in [_WORKDIR.value] + list(_BASELINES.value):

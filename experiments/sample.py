@@ -229,11 +229,9 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
 
 def main(argv=None) -> int:
   argv = list(sys.argv if argv is None else argv)
-  if _cli.wants_help(argv):
-    return _cli.print_help(__doc__, FLAGS)
-  err = _cli.parse_flags(FLAGS, argv)
-  if err:
-    return _cli.fail(err)
+  status = _cli.help_or_parse(__doc__, FLAGS, argv)
+  if status is not None:
+    return status
   if not FLAGS.workdir:
     return _cli.fail("--workdir: required: a training run directory (config.json, checkpoints/), "
                      "e.g. --workdir=runs/hoi_tiny")

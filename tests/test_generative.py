@@ -211,21 +211,26 @@ def _micro(**kw):
                      bottleneck_attention=False, cond_widths=(8, 16), time_dim=32, conv_impl="matmul", **kw)
 
 
+def _micro_trainer(batch: int):
+  """The micro skip denoiser on the 8^3 grid in the calibrated space, its initial parameters,
+  Adam 3e-3 and zeroed conditions for `batch` samples:
+  (model, params, tx, opt_state, grid, schedule, scale, uiv, text)."""
+  cfg = _micro(input_skip="jointwise")
+  grid = Grid.like_paper(8)
+  params = init_params(cfg, jax.random.key(0))
+  tx = optax.adam(3e-3)
+  uiv, text = jnp.zeros((batch, 4, 8, 8, 8, 3)), jnp.zeros((batch, cfg.text_dim))
+  return (Denoiser(cfg), params, tx, tx.init(params), grid, diffusion.make_schedule("cosine", 1000),
+          diffusion.target_scale_for("l2", 1.0, grid.shape, 1.0), uiv, text)
+
+
 def test_xt_reaches_the_output():
   """Conditions zeroed, t in [1, 10], joints drawn anywhere 2 voxels inside an 8^3 grid: a
   denoiser with the joint-wise skip reconstructs unseen joints from x_t to within 0.1 voxel
   after 60 Adam steps. A wiring fault that drops x_t (a skip that loses it, a norm that
   erases it) would leave the error near that of predicting the grid's centre (~1.6 voxels)."""
-  cfg = _micro(input_skip="jointwise")
-  grid = Grid.like_paper(8)
-  schedule = diffusion.make_schedule("cosine", 1000)
-  scale = diffusion.target_scale_for("l2", 1.0, grid.shape, 1.0)
-  model = Denoiser(cfg)
-  params = init_params(cfg, jax.random.key(0))
-  tx = optax.adam(3e-3)
-  opt = tx.init(params)
   b = 4
-  uiv, text = jnp.zeros((b, 4, 8, 8, 8, 3)), jnp.zeros((b, cfg.text_dim))
+  model, params, tx, opt, grid, schedule, scale, uiv, text = _micro_trainer(b)
 
   def predict(p, vox, key):
     kt, kn = jax.random.split(key)
@@ -256,16 +261,8 @@ def test_samples_of_one_condition_cover_both_modes_of_a_bimodal_toy():
   their average 1 voxel from both, and both modes appear. A denoiser that ignores x_t returns
   E[x0] = the average for every seed (spread 0); an ideal sampler puts 16 seeds in one mode
   with probability 2^-15."""
-  cfg = _micro(input_skip="jointwise")
-  grid = Grid.like_paper(8)
-  sched = diffusion.make_schedule("cosine", 1000)
-  scale = diffusion.target_scale_for("l2", 1.0, grid.shape, 1.0)
-  model = Denoiser(cfg)
-  params = init_params(cfg, jax.random.key(0))
-  tx = optax.adam(3e-3)
-  opt = tx.init(params)
   b = 8
-  uiv, text = jnp.zeros((16, 4, 8, 8, 8, 3)), jnp.zeros((16, cfg.text_dim))
+  model, params, tx, opt, grid, sched, scale, uiv, text = _micro_trainer(16)  # 16 samples drawn below
   pose_a = jnp.asarray(np.random.default_rng(0).uniform(2.0, 4.0, (4, 22, 3)).astype(np.float32))
   shift = jnp.array([2.0, 0.0, 0.0])
 

@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from uniinter_jax import diffusion
 from uniinter_jax.models.embeddings import sinusoidal_embedding
 
 INIT_GAIN = 1.0
@@ -128,7 +129,6 @@ def likelihood_constants(grid_shape: tuple[int, int, int], sigma: float, schedul
   SNR_t^2 = a^2 s^2 ||h_centre||^2 / b^2 and tau_t = min(1, 2 sigma^2 / (MIN_SD^2 SNR_t^2)):
   coef_t = tau_t a s / b^2 and bias_t = tau_t a^2 s^2 / (2 b^2).
   """
-  from uniinter_jax import diffusion  # the models package does not import it at module level
   mats = []
   for n in grid_shape:
     d = np.arange(n, dtype=np.float64)
