@@ -58,8 +58,9 @@ class Generator:
   the config and variables, e.g. in tests).
 
   config: the run's ConfigDict; variables: {'params': ...} (EMA by default);
-  step: the checkpoint's step (-1 when not from a checkpoint); chunk: how many
-  (condition, sample) pairs one denoiser call processes.
+  step: the checkpoint's step (-1 when not from a checkpoint); chunk: at most how many
+  (condition, sample) pairs one denoiser call processes (the pairs are split into equal
+  chunks, so little is padded).
   """
   config: ml_collections.ConfigDict
   variables: dict
@@ -76,6 +77,7 @@ class Generator:
     self.text = TextFeatureCache(data_lib.text_encoder(self.config), None)
     self.model = Denoiser(self.setup.model)
     self._samplers = {}
+    self._chunk_sizes = {}
 
   # ------------------------------------------------------------------ construction
   @classmethod
@@ -153,6 +155,17 @@ class Generator:
     self._samplers[key] = fn
     return fn
 
+  def _chunk_size(self, num_pairs: int, fn) -> int:
+    """Pairs per denoiser call: as few calls as `chunk` allows, the pairs split evenly over them
+    (40 pairs at chunk 32 run as 2 x 20, not 2 x 32 with 24 padded; one pair runs alone),
+    unless a size already compiled for `fn` needs no more calls (each new size compiles)."""
+    calls = -(-num_pairs // int(self.chunk))
+    sizes = self._chunk_sizes.setdefault(id(fn), set())
+    fits = [c for c in sizes if -(-num_pairs // c) == calls]
+    size = min(fits) if fits else -(-num_pairs // calls)
+    sizes.add(size)
+    return size
+
   def sample(self, batch: dict, key: jax.Array, *, num_samples: int = 1, num_steps: int = 100, eta: float = 0.0,
              guidance_weight: float | None = None) -> np.ndarray:
     """Draws `num_samples` motions per condition.
@@ -183,7 +196,7 @@ class Generator:
             "dyn_scene_points", "dyn_scene_mask")
     pairs = [(i, j) for i in range(b) for j in range(s)]
     out = np.zeros((b, s, self.num_frames, 22, 3), np.float32)
-    c = int(self.chunk)
+    c = self._chunk_size(len(pairs), fn)
     for lo in range(0, len(pairs), c):
       part = pairs[lo:lo + c]
       idx = np.array([p[0] for p in part] + [part[-1][0]] * (c - len(part)))

@@ -129,7 +129,8 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
     c.model.input_skip = "jointwise"
     c.loss.rec_norm = "target"
     c.loss.ori_weight = 0.1
-    c.train.log_grad_shares = True
+    # train.log_grad_shares stays off: its per-term backward passes compile a second program
+    # (about a minute on a 2-core CPU for tiny), a diagnostic, not a default.
     # T = 16 frames of the synthetic benchmark's 60: a fixed crop (the official start
     # frame) would show these models only the walk-up, never the grasp or the goal.
     c.data.random_crop = True

@@ -66,6 +66,17 @@ def test_sample_shapes_chunk_invariance_and_frames(runs):
     g.prepare(samples[:1], starts=[samples[0].num_frames])
 
 
+def test_chunks_are_balanced_and_reuse_a_compiled_size(runs):
+  heat, _, _ = runs
+  g = Generator.from_workdir(heat, chunk=32)
+  fn, other = object(), object()
+  # As few calls as chunk allows, the pairs split evenly over them: 40 -> 2 x 20, not 2 x 32
+  # (24 padded). Later counts reuse the smallest size already compiled that needs no more
+  # calls (1 -> 20, 21 -> 24), else compile their own (24 -> 24, 160 -> 5 x 32).
+  assert [g._chunk_size(n, fn) for n in (40, 1, 24, 160, 24, 21, 33)] == [20, 20, 24, 32, 24, 24, 20]
+  assert g._chunk_size(1, other) == 1 and g._chunk_size(33, other) == 17  # each sampler its own sizes
+
+
 def test_window_starts_tile_the_sequence():
   assert pipeline.window_starts(60, 16) == [0, 16, 32, 44]
   assert pipeline.window_starts(60, 40) == [0, 20]
