@@ -157,8 +157,9 @@ class Generator:
 
   def _chunk_size(self, num_pairs: int, fn) -> int:
     """Pairs per denoiser call: as few calls as `chunk` allows, the pairs split evenly over them
-    (40 pairs at chunk 32 run as 2 x 20, not 2 x 32 with 24 padded; one pair runs alone),
-    unless a size already compiled for `fn` needs no more calls (each new size compiles)."""
+    (40 pairs at chunk 32 run as 2 x 20, not 2 x 32 with 24 padded; on a fresh sampler one pair
+    is one call of one), unless a size already compiled for `fn` needs no more calls (each new
+    size compiles)."""
     calls = -(-num_pairs // int(self.chunk))
     sizes = self._chunk_sizes.setdefault(id(fn), set())
     fits = [c for c in sizes if -(-num_pairs // c) == calls]
