@@ -13,7 +13,7 @@ from uniinter_jax import Grid, diffusion, heatmap
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import Denoiser, ModelConfig, init_params
-from uniinter_jax.models.skip import JointwiseSkip, likelihood_constants, likelihood_logits, separable_filter
+from uniinter_jax.models.skip import JointwiseSkip, blend, likelihood_constants, likelihood_logits, separable_filter
 from uniinter_jax.models.unet import fold_motion
 
 
@@ -105,6 +105,87 @@ def test_skip_gradients(x64):
   assert float(unet_weight.max()) < 1.0 and float(jnp.abs(logits).max()) > 1.0  # the gate is open
   check_grads(lambda v, x: skip.apply(v, x, jnp.array([3]))[0], (variables, x), order=1, modes=("rev",),
               atol=1e-4, rtol=1e-4)
+
+
+def _two_blobs(n=10):
+  """Logits of two distributions over an n^3 grid (one channel each of two): a sharp blob at
+  voxel 2 and one at voxel 7 along x, each on a floor of log 1e-5 (the skip's evidence shape)."""
+  d = np.arange(n, dtype=np.float64)
+  def blob(c):
+    v = -((d[:, None, None] - c) ** 2 + (d[None, :, None] - 4) ** 2 + (d[None, None, :] - 5) ** 2) / 2.0
+    return np.maximum(v, np.log(1e-5))
+  return blob(2.0)[None, ..., None], blob(7.0)[None, ..., None]
+
+
+def _mean_x(logits):
+  p = jax.nn.softmax(logits.reshape(logits.shape[0], -1, logits.shape[-1]), axis=1).reshape(logits.shape)
+  return jnp.sum(p * jnp.arange(logits.shape[1])[None, :, None, None, None], axis=(1, 2, 3))
+
+
+def test_mixture_blend_is_the_gated_mixture_and_keeps_the_floor_contrast():
+  u, e = (jnp.asarray(a, jnp.float32) for a in _two_blobs())
+  mu, me = float(_mean_x(u)[0, 0]), float(_mean_x(e)[0, 0])  # about 2 and 7 (the faces cut the blobs)
+  assert abs(mu - 2.0) < 0.05 and abs(me - 7.0) < 0.05
+  for g in (0.0, 0.3, 0.5, 1.0):
+    gate = jnp.full((1, 1, 1, 1, 1), g, jnp.float32)
+    mix = blend(u, e, gate, "mixture")
+    p_mix = jax.nn.softmax(mix.reshape(-1))
+    want = (1 - g) * jax.nn.softmax(u.reshape(-1)) + g * jax.nn.softmax(e.reshape(-1))
+    np.testing.assert_allclose(p_mix, want, atol=1e-6)
+    np.testing.assert_allclose(float(jax.scipy.special.logsumexp(mix)), 0.0, atol=1e-5)  # normalised
+    # the decoded mean is the gate-weighted mean of the two decoded means
+    np.testing.assert_allclose(float(_mean_x(mix)[0, 0]), (1 - g) * mu + g * me, atol=1e-4)
+  # the logit blend tempers both: at a half-open gate (a uniform U-Net) the floor voxels' share of
+  # the mass grows from n 1e-5 / sum(blob) to n e^(log(1e-5) / 2) / sum(sqrt(blob)), about 100x here
+  half = jnp.full((1, 1, 1, 1, 1), 0.5, jnp.float32)
+  floor = jnp.asarray(_two_blobs()[1] <= np.log(1e-5) + 1e-9)
+  share = lambda lg: float(jnp.sum(jnp.where(floor, jax.nn.softmax(lg.reshape(-1)).reshape(lg.shape), 0.0)))
+  assert share(e) < 1e-3 and share(blend(jnp.zeros_like(u), e, half, "logits")) > 50 * share(e)
+  # the mixture keeps the evidence's own contrast: half its mass is the evidence, floor share included
+  mixed = blend(jnp.zeros_like(u), e, half, "mixture")  # with a uniform U-Net
+  np.testing.assert_allclose(share(mixed), 0.5 * share(e) + 0.5 * float(jnp.mean(floor)), atol=1e-5)
+  np.testing.assert_allclose(blend(u, e, half, "logits"), 0.5 * u + 0.5 * e)
+  with pytest.raises(ValueError, match="mode"):
+    blend(u, e, half, "sum")
+
+
+def test_mixture_blend_gradients(x64):
+  u, e = (jnp.asarray(a) for a in _two_blobs(6))
+  gate = jnp.full((1, 1, 1, 1, 1), 0.4)
+  check_grads(lambda u, e: blend(u, e, gate, "mixture"), (u * 0.3, e), order=2, modes=("rev",),
+              atol=1e-5, rtol=1e-5)
+
+
+def test_denoiser_blends_the_unet_and_the_skip_as_configured():
+  cfg = dict(grid_shape=(8, 8, 8), num_frames=2, num_joints=2, widths=(8, 16), blocks_per_level=(1, 1),
+             bottleneck_blocks=1, attention_levels=(), bottleneck_attention=False, time_dim=16, text_dim=8,
+             cond_widths=(8, 8, 16), num_groups=4)
+  grid = Grid(shape=(8, 8, 8), voxel_size=(0.3, 0.15, 0.3), min_bound=(-1.2, -0.3, -1.2))
+  vox = jnp.asarray([[[[2.0, 3.0, 4.0], [5.0, 4.0, 3.0]], [[3.0, 3.0, 3.0], [4.5, 4.0, 5.0]]]])
+  x0 = heatmap.gaussian_heatmap(grid.voxel_to_world(vox), grid, 1.0) * 20.0  # [1, 2, 2, 8, 8, 8]
+  x_t = x0 + 0.02 * jax.random.normal(jax.random.key(3), x0.shape)
+  t, uiv, text = jnp.array([3]), jnp.zeros((1, 2, 8, 8, 8, 3)), jnp.zeros((1, 8))
+  m = ModelConfig(**cfg, input_skip="jointwise")
+  params = init_params(m, jax.random.key(0))["params"]
+  # the output conv starts at zero (a uniform U-Net): give the U-Net a say of its own
+  params = jax.tree_util.tree_map_with_path(
+      lambda path, a: a + 0.5 * jax.random.normal(jax.random.key(len(path)), a.shape)
+      if "out_conv" in jax.tree_util.keystr(path) else a, params)
+  unet = Denoiser(ModelConfig(**cfg)).apply({"params": {k: v for k, v in params.items() if k != "input_skip"}},
+                                            x_t, t, uiv, text, train=False, return_logits=True)
+  skip, unet_weight = JointwiseSkip(3).apply({"params": params["input_skip"]}, fold_motion(x_t), t)
+  gate = 1.0 - unet_weight
+  assert 0.0 < float(gate.min()) and float(gate.max()) < 1.0  # half open: where the blends differ
+  evidence = skip / gate
+  u = fold_motion(unet)
+  for mode in ("logits", "mixture"):
+    got = Denoiser(ModelConfig(**cfg, input_skip="jointwise", input_skip_blend=mode)).apply(
+        {"params": params}, x_t, t, uiv, text, train=False, return_logits=True)
+    np.testing.assert_allclose(fold_motion(got), blend(u, evidence, gate, mode), atol=2e-4)
+  p = {mode: jax.nn.softmax(blend(u, evidence, gate, mode).reshape(1, -1, 4), axis=1) for mode in ("logits", "mixture")}
+  assert float(jnp.max(jnp.abs(p["logits"] - p["mixture"]))) > 1e-3
+  with pytest.raises(ValueError, match="input_skip_blend"):
+    ModelConfig(**cfg, input_skip="jointwise", input_skip_blend="product")
 
 
 def test_input_skip_config_validation():

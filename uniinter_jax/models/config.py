@@ -24,6 +24,7 @@ DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked")
 CONV_IMPLS = ("xla", "matmul")
 INPUT_SKIPS = ("none", "jointwise")
+SKIP_BLENDS = ("logits", "mixture")  # `models.skip.blend`
 AUTO = "auto"
 # What `ModelConfig.resolved` picks for the 'auto' implementation switches, by
 # `jax.default_backend()`. None of them changes the function the model computes (same
@@ -97,6 +98,10 @@ class ModelConfig:
       'jointwise' (heatmap representation: `models.skip.JointwiseSkip` reads each joint's
       channel of x_t as evidence for its own logits; docs/deviations.md, "Joint-wise input skip").
     input_skip_kernel: odd tap length of the joint-wise skip's separable filter.
+    input_skip_blend: how the joint-wise skip's gate combines the U-Net's logits with the
+      evidence (`models.skip.blend`): 'logits' ((1 - g) unet + g evidence) or 'mixture'
+      (the gated mixture of the two distributions, which keeps the floor's contrast where the
+      gate is half open; docs/results.md).
     input_skip_likelihood: add each joint's log-likelihood given its own channel of x_t
       (`models.skip.likelihood_logits`: the matched filter, the exact posterior of a joint at
       a voxel centre under a uniform prior, tempered at high SNR) to the U-Net's logits, where
@@ -132,6 +137,7 @@ class ModelConfig:
   conv_impl: str = AUTO
   input_skip: str = "none"
   input_skip_kernel: int = 3
+  input_skip_blend: str = "logits"
   input_skip_likelihood: bool = False
   likelihood_schedule: str = "cosine"
   likelihood_num_steps: int = 1000
@@ -260,6 +266,8 @@ class ModelConfig:
            "pass --config.model.input_skip=none for the regression ablation)", self.input_skip)
     if self.input_skip_kernel < 1 or self.input_skip_kernel % 2 == 0:
       fail("input_skip_kernel", "an odd int >= 1", self.input_skip_kernel)
+    if self.input_skip_blend not in SKIP_BLENDS:
+      fail("input_skip_blend", f"one of {SKIP_BLENDS}", self.input_skip_blend)
     if not isinstance(self.input_skip_likelihood, bool):
       fail("input_skip_likelihood", "a bool", self.input_skip_likelihood)
     if self.input_skip_likelihood and self.representation != "heatmap":

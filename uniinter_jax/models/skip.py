@@ -11,9 +11,12 @@ by all channels, and returns the logits that channel's evidence gives and how mu
 the U-Net keeps:
 
     z_c    = (w_x * w_y * w_z)(x_t[c]) / rms_voxels(...)       separable filter, started at the identity
-    skip_c = gate_c * max(g(t) * log(z_c - KAPPA), log FLOOR)   (log FLOOR where z_c <= KAPPA)
+    evidence_c = max(g(t) * log(z_c - KAPPA), log FLOOR)   (log FLOOR where z_c <= KAPPA)
+    skip_c = gate_c * evidence_c
     gate_c = clip((max_voxels z_c - GATE_LO) / (GATE_HI - GATE_LO), 0, 1)   (no gradient)
-    logits = (1 - gate_c) * unet_c + skip_c
+    logits = (1 - gate_c) * unet_c + skip_c            (blend 'logits', ModelConfig's default)
+    logits = log((1 - gate_c) softmax(unet_c) + gate_c softmax(evidence_c))
+                                                       (blend 'mixture', the tiny / small configs')
 
 In noise units (z is normalised by its rms, which bounds the noise's std from above) only
 voxels KAPPA = 3 rms above zero count as evidence: a Gaussian blob thresholded that way stays
@@ -32,7 +35,8 @@ voxel at t = 1 / 5 / 10 before any training (docs/model.md).
 Costs: 3 x kernel multiply-adds per voxel and channel (paper scale, kernel 3: 0.9 GFLOP per
 sample, against ~2.4 TFLOP for the U-Net), 3 * kernel + a few hundred parameters.
 Shapes: x f32[B, X, Y, Z, C] (the folded layout, channel t * K + k), t int[B] ->
-(skip logits f32[B, X, Y, Z, C], U-Net weight 1 - gate f32[B, 1, 1, 1, C]).
+(skip logits f32[B, X, Y, Z, C], U-Net weight 1 - gate f32[B, 1, 1, 1, C]); given the U-Net's
+logits f32[B, X, Y, Z, C] as well, -> the blended logits f32[B, X, Y, Z, C] (`blend`).
 """
 from __future__ import annotations
 
@@ -44,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from uniinter_jax import diffusion
+from uniinter_jax.models.config import SKIP_BLENDS
 from uniinter_jax.models.embeddings import sinusoidal_embedding
 
 INIT_GAIN = 1.0
@@ -82,16 +87,49 @@ def _delta(k: int):
   return init
 
 
+def blend(unet_logits: jax.Array, evidence: jax.Array, gate: jax.Array, mode: str) -> jax.Array:
+  """The channel's logits from the U-Net's and the evidence's, by the gate (softmax over X, Y, Z).
+
+  'logits': (1 - g) unet + g evidence, a product of the two distributions tempered by the gate.
+    At a half-open gate the floor's contrast is halved too: log FLOOR / 2 lets the 4,096
+    background voxels of a 16^3 grid carry about the blob's mass (docs/results.md, the t = 50
+    teacher-forced bump).
+  'mixture': log((1 - g) softmax(unet) + g softmax(evidence)), the gated mixture of the two
+    distributions: each keeps its own contrast, and the decoded joint (the softmax's mean) is
+    the gate-weighted mean of the two decoded joints, so its error is at most the weighted mean
+    of theirs. Normalised log-probabilities (softmax of them is the mixture).
+  Equal at g = 0 (the U-Net's distribution) and g = 1 (the evidence's), up to a constant per channel.
+
+  Args:
+    unet_logits, evidence: f32[B, X, Y, Z, C]; gate: f32[B, 1, 1, 1, C] in [0, 1].
+    mode: one of `models.config.SKIP_BLENDS`.
+  """
+  if mode == "logits":
+    return (1.0 - gate) * unet_logits + gate * evidence
+  if mode != "mixture":
+    raise ValueError(f"mode: expected one of {SKIP_BLENDS}, got {mode!r}")
+  tiny = 1e-30  # log(tiny) = -69: a closed side contributes exp(-69) relative, nothing in float32
+  axes = (1, 2, 3)
+  lu = jax.nn.log_softmax(unet_logits, axis=axes) + jnp.log(jnp.maximum(1.0 - gate, tiny))
+  le = jax.nn.log_softmax(evidence, axis=axes) + jnp.log(jnp.maximum(gate, tiny))
+  return jnp.logaddexp(lu, le)
+
+
 class JointwiseSkip(nn.Module):
   """See the module docstring.
 
   Attributes:
     kernel: odd length of each 1-D tap vector.
+    blend: how the U-Net's logits and the evidence combine (`blend`), when the call is given
+      the U-Net's logits.
   """
   kernel: int = 3
+  blend: str = "logits"
 
   @nn.compact
-  def __call__(self, x: jax.Array, t: jax.Array) -> jax.Array:
+  def __call__(self, x: jax.Array, t: jax.Array, unet_logits: jax.Array | None = None):
+    """(skip logits gate * evidence, U-Net weight 1 - gate), or, with `unet_logits`
+    (f32[B, X, Y, Z, C]), the blended logits f32[B, X, Y, Z, C]."""
     x = x.astype(jnp.promote_types(x.dtype, jnp.float32))
     taps = tuple(self.param(f"taps_{a}", _delta(self.kernel), (self.kernel,)) for a in "xyz")
     z = separable_filter(x, taps)
@@ -107,8 +145,9 @@ class JointwiseSkip(nn.Module):
     log_floor = float(np.log(FLOOR))
     core = g[:, None, None, None, :] * jnp.log(jnp.maximum(z - KAPPA, 1e-30))
     evidence = jnp.maximum(jnp.where(z > KAPPA, core, log_floor), log_floor)
-    skip = gate * evidence
-    return skip, 1.0 - gate
+    if unet_logits is not None:
+      return blend(unet_logits, evidence, gate, self.blend)
+    return gate * evidence, 1.0 - gate
 
 
 # ------------------------------------------------------------------ the joint's likelihood

@@ -113,8 +113,8 @@ class Denoiser(nn.Module):
             schedule=cfg.likelihood_schedule, num_steps=cfg.likelihood_num_steps,
             scale=cfg.likelihood_scale)
       if cfg.input_skip == "jointwise":
-        skip, unet_weight = JointwiseSkip(cfg.input_skip_kernel, name="input_skip")(x_folded, t)
-        logits = unet_weight * logits.astype(jnp.float32) + skip
+        logits = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, name="input_skip")(
+            x_folded, t, logits.astype(jnp.float32))
       if channels_last:
         return logits.astype(jnp.float32)
       logits = unfold_motion(logits.astype(jnp.float32), cfg.num_frames, cfg.num_joints)
