@@ -86,8 +86,9 @@ def test_walking_speed(task):
   for i in range(len(_DS[task])):
     j = _DS[task][i].joints
     v = np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=1) * 30.0
-    if task == "hoi" and _DS[task].probe_mode(i) is not None:  # the probe: a standing reach
-      assert v.max() < 1e-6
+    if task == "hoi" and _DS[task].probe_mode(i) is not None:  # the probe: a side step, then a reach
+      step = np.linalg.norm(j[-1, 0, [0, 2]] - j[0, 0, [0, 2]])
+      assert 0.29 < step < 0.36 and v.max() < 2.0, (step, v.max())
       continue
     walked += 1
     assert (v > 0.5).sum() >= 10

@@ -16,7 +16,8 @@ Multimodal probes (`PROBES`, the "probe" split): conditions whose ground truth h
 modes with known probabilities, the same text and the same UIV for every mode:
 
 - hsi: an obstacle straight ahead, passed on the subject's left or right (1/2, 1/2);
-- hoi: a box in front, touched with the left or the right hand (1/2, 1/2);
+- hoi: a long table in front; the subject side-steps to its left or right and touches its
+  top with that hand (1/2, 1/2);
 - hhi: the partner pushes; the subject steps back or steps aside to its left (1/2, 1/2).
 
 Every mode diverges from the first frame on, and the condition (the scene, object or
@@ -772,26 +773,44 @@ def _probe_hsi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sam
 
 
 def _probe_hoi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sample:
-  """A box in front of a standing subject, touched with the left (mode 0) or right (1) hand."""
+  """A long table in front: the subject side-steps towards its left (mode 0) or right (1) end,
+  still facing it, and touches its top with that hand.
+
+  The side step makes the modes as far apart on the grid as the other probes' (the pelvis
+  moves 0.30-0.35 m each way): a standing reach alone moves one arm by about a voxel of the
+  tiny grid (mean over joints and frames 0.11 voxel, against 0.7-0.9 for hsi / hhi)."""
   T = cfg.num_frames
-  scale, _ = _subject_scale_speed(rng)
+  scale, speed = _subject_scale_speed(rng)
   start, yaw0 = _subject_start(rng)
   fwd = np.array([np.sin(yaw0), np.cos(yaw0)])
-  wd, hgt = rng.uniform(0.3, 0.4), rng.uniform(0.95, 1.05) * scale
-  local = _mesh_points(_box_mesh((wd, hgt, wd), (0.0, hgt / 2, 0.0)), cfg.object_points, rng)
-  obj_xz = start + fwd * (0.25 * scale + wd / 2)
+  left = np.array([np.cos(yaw0), -np.sin(yaw0)])  # the subject's left (+x when facing +z)
+  length, depth, hgt = rng.uniform(1.2, 1.4), rng.uniform(0.3, 0.4), rng.uniform(0.95, 1.05) * scale
+  # a long, high table across the subject (local x = the subject's left when it faces +z): a
+  # 4 cm top on four legs, so that most of its points lie on the top, where the hand lands
+  # (a solid box would put one point per ~12 cm of its top)
+  top, leg = 0.04, 0.04
+  parts = [_box_mesh((length, top, depth), (0.0, hgt - top / 2, 0.0))]
+  parts += [_box_mesh((leg, hgt - top, leg), (sx * (length - leg) / 2, (hgt - top) / 2, sz * (depth - leg) / 2))
+            for sx in (-1, 1) for sz in (-1, 1)]
+  local = _mesh_points(trimesh.util.concatenate(parts), cfg.object_points, rng)
+  obj_xz = start + fwd * (0.25 * scale + depth / 2)
   obj = _world(obj_xz, yaw0, local)
+  side = 1.0 if mode == 0 else -1.0
   plan = mo.Plan.standing(T, start, yaw0)
+  step = rng.uniform(0.30, 0.35)
+  mo.walk(plan, [start, start + left * side * step], 1, 1.2 * speed)  # frame 0: both modes alike
+  plan.yaw[:] = yaw0  # a side step: the subject keeps facing the box,
+  plan.amp *= 0.5  # with short strides (the free arm swings clear of the box)
   joints = mo.forward_kinematics(plan, scale)
-  side = 0 if mode == 0 else 1
-  off = (0.08 if side == 0 else -0.08)
-  # the top face of the box, near its edge and a little to the chosen hand's side, reached from frame t0 to t0 + 12
-  target = _world(obj_xz, yaw0, np.array([off, hgt + 0.03, -wd / 2 + 0.06]))  # near edge of the top
+  # the top face near its edge, just outside the stepping side's shoulder (within reach at every
+  # scale), reached from frame t0 to t0 + 12
+  target = _world(obj_xz, yaw0, np.array([side * (step + 0.12), hgt + 0.03, -depth / 2 + 0.06]))
   t0 = int(rng.integers(0, 3))
-  joints = mo.arm_ik(joints, side, np.broadcast_to(target, (T, 3)), mo.ramp(T, t0, t0 + 12), plan.yaw)
+  joints = mo.arm_ik(joints, 0 if mode == 0 else 1, np.broadcast_to(target, (T, 3)), mo.ramp(T, t0, t0 + 12),
+                     plan.yaw)
   objs = np.broadcast_to(obj, (T,) + obj.shape).astype(np.float32)
-  return Sample(joints=joints.astype(np.float32), text="a person reaches out and touches the box with one hand",
-                task="hoi", dataset="synthetic", name="", objects=(Entity(objs, name="box"),),
+  return Sample(joints=joints.astype(np.float32), text="a person steps along the table and touches it with one hand",
+                task="hoi", dataset="synthetic", name="", objects=(Entity(objs, name="table"),),
                 contact=_contact(joints, objs), max_start=0)
 
 
