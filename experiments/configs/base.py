@@ -127,10 +127,11 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
     # ablation needs --config.model.input_skip=none. The paper scale keeps the paper's values.
     c.diffusion.target_norm = "l2"
     c.model.input_skip = "jointwise"
-    # the skip's gate mixes the two distributions instead of blending logits: at a half-open
-    # gate the logit blend halved the floor's contrast (teacher-forced error 0.64-0.70 voxel
-    # at t = 50 after 1,200 steps, 0.27-0.29 with the mixture: docs/results.md)
-    c.model.input_skip_blend = "mixture"
+    # The skip's gate blends logits (model.input_skip_blend="logits"). The gated mixture
+    # ("mixture") is better from ~1,200 steps (teacher-forced error at t = 50 0.27-0.29 voxel
+    # against 0.64-0.70, contact F1, HHI FID) but much worse early, while the U-Net's own
+    # distribution is still flat (the README's 240-step hoi job: HOI MPJPE 20.2 cm against 14.5):
+    # docs/results.md, fourth round.
     c.loss.rec_norm = "target"
     c.loss.ori_weight = 0.1
     # train.log_grad_shares stays off: its per-term backward passes compile a second program

@@ -101,7 +101,7 @@ class ModelConfig:
     input_skip_blend: how the joint-wise skip's gate combines the U-Net's logits with the
       evidence (`models.skip.blend`): 'logits' ((1 - g) unet + g evidence) or 'mixture'
       (the gated mixture of the two distributions, which keeps the floor's contrast where the
-      gate is half open; docs/results.md).
+      gate is half open: better from ~1,200 tiny steps, worse at 240; docs/results.md).
     input_skip_likelihood: add each joint's log-likelihood given its own channel of x_t
       (`models.skip.likelihood_logits`: the matched filter, the exact posterior of a joint at
       a voxel centre under a uniform prior, tempered at high SNR) to the U-Net's logits, where

@@ -14,9 +14,8 @@ the U-Net keeps:
     evidence_c = max(g(t) * log(z_c - KAPPA), log FLOOR)   (log FLOOR where z_c <= KAPPA)
     skip_c = gate_c * evidence_c
     gate_c = clip((max_voxels z_c - GATE_LO) / (GATE_HI - GATE_LO), 0, 1)   (no gradient)
-    logits = (1 - gate_c) * unet_c + skip_c            (blend 'logits', ModelConfig's default)
-    logits = log((1 - gate_c) softmax(unet_c) + gate_c softmax(evidence_c))
-                                                       (blend 'mixture', the tiny / small configs')
+    logits = (1 - gate_c) * unet_c + skip_c            (blend 'logits', the default)
+    logits = log((1 - gate_c) softmax(unet_c) + gate_c softmax(evidence_c))   (blend 'mixture')
 
 In noise units (z is normalised by its rms, which bounds the noise's std from above) only
 voxels KAPPA = 3 rms above zero count as evidence: a Gaussian blob thresholded that way stays
@@ -97,7 +96,8 @@ def blend(unet_logits: jax.Array, evidence: jax.Array, gate: jax.Array, mode: st
   'mixture': log((1 - g) softmax(unet) + g softmax(evidence)), the gated mixture of the two
     distributions: each keeps its own contrast, and the decoded joint (the softmax's mean) is
     the gate-weighted mean of the two decoded joints, so its error is at most the weighted mean
-    of theirs. Normalised log-probabilities (softmax of them is the mixture).
+    of theirs. Normalised log-probabilities (softmax of them is the mixture). A flat U-Net
+    (early in training) takes 1 - g of the mass uniformly, where the logit blend ignores it.
   Equal at g = 0 (the U-Net's distribution) and g = 1 (the evidence's), up to a constant per channel.
 
   Args:
