@@ -194,55 +194,40 @@ def _rows_t_dot(x2: jax.Array, g2: jax.Array, dtype=None) -> jax.Array:
 _dot.defvjp(_dot_fwd, _dot_bwd)
 
 
-def _axis_windows(a: jax.Array, axis: int, k: int, stride: int, n_out: int, pad: int) -> jax.Array:
-  """The k (strided) windows of a along `axis`, zero-padded by `pad` each side, stacked on
-  the last axis (window-major): [..., n, ..., C] -> [..., n_out, ..., k C]."""
-  if pad:
-    config = [(0, 0, 0)] * a.ndim
-    config[axis] = (pad, pad, 0)
-    a = jax.lax.pad(a, jnp.zeros((), a.dtype), config)
-  span = stride * (n_out - 1) + 1
-  return jnp.concatenate([jax.lax.slice_in_dim(a, o, o + span, stride, axis) for o in range(k)], axis=-1)
+def _taps(k: int):
+  return [(i, j, l) for i in range(k) for j in range(k) for l in range(k)]
 
 
-def _axis_pad(g: jax.Array, axis: int, o: int, stride: int, n_in: int, pad: int) -> jax.Array:
-  """Transpose of window o of `_axis_windows` along `axis` (one lax.pad): n_out -> n_in."""
-  config = [(0, 0, 0)] * g.ndim
-  lo = o - pad
-  config[axis] = (lo, n_in - lo - (g.shape[axis] - 1) * stride - 1, stride - 1)
+def _window(a: jax.Array, tap, geometry) -> jax.Array:
+  """What kernel tap `tap` reads of unpadded a [B, X, Y, Z, ...]: a[o + s j - pad] (0 outside)."""
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  zero = jnp.zeros((), a.dtype)
+  rest = ((0, 0, 0),) * (a.ndim - 4)
+  ap = jax.lax.pad(a, zero, ((0, 0, 0),) + ((pad, pad, 0),) * 3 + rest)
+  return jax.lax.slice(ap, (0,) + tuple(tap) + (0,) * (a.ndim - 4),
+                       (a.shape[0],) + tuple(o + stride * (n - 1) + 1 for o, n in zip(tap, out_shape))
+                       + a.shape[4:], (1,) + (stride,) * 3 + (1,) * (a.ndim - 4))
+
+
+def _window_adjoint(g: jax.Array, tap, geometry) -> jax.Array:
+  """Transpose of `_window`: g [B, X', Y', Z', ...] -> [B, X, Y, Z, ...] (one lax.pad)."""
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  config = [(0, 0, 0)]
+  for o, n_in, n_out in zip(tap, spatial, out_shape):
+    lo = o - pad
+    config.append((lo, n_in - lo - (n_out - 1) * stride - 1, stride - 1))
+  config += [(0, 0, 0)] * (g.ndim - 4)
   return jax.lax.pad(g, jnp.zeros((), g.dtype), config)
-
-
-def _axis_windows_adjoint(g: jax.Array, axis: int, k: int, stride: int, n_in: int, pad: int) -> jax.Array:
-  """Transpose of `_axis_windows`: [..., n_out, ..., k C] -> [..., n_in, ..., C] (k pads, summed)."""
-  c = g.shape[-1] // k
-  return functools.reduce(jnp.add, [_axis_pad(g[..., o * c:(o + 1) * c], axis, o, stride, n_in, pad)
-                                    for o in range(k)])
-
-
-def _columns(x: jax.Array, k: int, stride: int, out_shape, pads) -> jax.Array:
-  """[B, X, Y, Z, C] -> [B, X', Y', Z', k^3 C], tap-major columns (tap (i, j, l) at
-  ((i k + j) k + l) C), built one axis at a time: Z's k windows, then Y's of those, then X's,
-  3 k slices instead of k^3 (the same matrix; far fewer ops for XLA to compile).
-  pads: the zero padding of each of X, Y, Z."""
-  for axis in (3, 2, 1):
-    x = _axis_windows(x, axis, k, stride, out_shape[axis - 1], pads[axis - 1])
-  return x
-
-
-def _columns_adjoint(g: jax.Array, k: int, stride: int, in_shape, pads) -> jax.Array:
-  for axis in (1, 2, 3):
-    g = _axis_windows_adjoint(g, axis, k, stride, in_shape[axis - 1], pads[axis - 1])
-  return g
 
 
 # Both ops are linear; their hand-written transposes keep XLA from holding one padded
 # full-size buffer per kernel tap in the backward pass (what autodiff of pad + slice gives).
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
 def _im2col(x: jax.Array, geometry) -> jax.Array:
-  """[B, X, Y, Z, C] -> [B, X', Y', Z', k^3 C] (tap-major columns: `_columns`)."""
-  k, stride, _, out_shape = geometry
-  return _columns(x, k, stride, out_shape, (k // 2,) * 3)
+  """[B, X, Y, Z, C] -> [B, X', Y', Z', k^3 C] (tap-major columns)."""
+  return jnp.concatenate([_window(x, tap, geometry) for tap in _taps(geometry[0])], axis=-1)
 
 
 def _im2col_fwd(x, geometry):
@@ -250,8 +235,10 @@ def _im2col_fwd(x, geometry):
 
 
 def _im2col_bwd(geometry, _, g):
-  k, stride, spatial, _ = geometry
-  return (_columns_adjoint(g, k, stride, spatial, (k // 2,) * 3),)
+  c = g.shape[-1] // geometry[0] ** 3
+  g = g.reshape(g.shape[:4] + (geometry[0] ** 3, c))
+  parts = [_window_adjoint(g[..., index, :], tap, geometry) for index, tap in enumerate(_taps(geometry[0]))]
+  return (functools.reduce(jnp.add, parts),)
 
 
 _im2col.defvjp(_im2col_fwd, _im2col_bwd)
@@ -319,7 +306,15 @@ def _im2col_t_dot(x: jax.Array, g: jax.Array, geometry) -> jax.Array:
 def _slab_columns(xs: jax.Array, k: int, stride: int, out_shape) -> jax.Array:
   """Columns [B, *out_shape, k^3 C] (tap-major) of a slab xs [B, span, Y, Z, C] already padded
   along X (span = stride (out_shape[0] - 1) + k); Y and Z are padded here."""
-  return _columns(xs, k, stride, out_shape, (0, k // 2, k // 2))
+  pad = k // 2
+  zero = jnp.zeros((), xs.dtype)
+  xp = jax.lax.pad(xs, zero, ((0, 0, 0), (0, 0, 0)) + ((pad, pad, 0),) * 2 + ((0, 0, 0),))
+  parts = []
+  for tap in _taps(k):
+    start = (0,) + tuple(tap) + (0,)
+    limit = (xs.shape[0],) + tuple(o + stride * (n - 1) + 1 for o, n in zip(tap, out_shape)) + (xs.shape[-1],)
+    parts.append(jax.lax.slice(xp, start, limit, (1,) + (stride,) * 3 + (1,)))
+  return jnp.concatenate(parts, axis=-1)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
@@ -357,12 +352,7 @@ def _shift_sum_fwd(y, geometry):
 
 
 def _shift_sum_bwd(geometry, _, g):
-  # tap (i, j, l)'s window adjoint, built one axis at a time (3 k pads instead of k^3):
-  # [B, X', Y', Z', C] -> [B, X, Y', Z', k_i, C] -> [..., k_i, k_j, C] -> [B, X, Y, Z, k_i, k_j, k_l, C]
-  k, stride, spatial, _ = geometry
-  for axis in (1, 2, 3):
-    g = jnp.stack([_axis_pad(g, axis, o, stride, spatial[axis - 1], k // 2) for o in range(k)], axis=-2)
-  return (g.reshape(g.shape[:4] + (k ** 3, g.shape[-1])),)
+  return (jnp.stack([_window_adjoint(g, tap, geometry) for tap in _taps(geometry[0])], axis=4),)
 
 
 _shift_sum.defvjp(_shift_sum_fwd, _shift_sum_bwd)
