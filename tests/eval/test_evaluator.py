@@ -45,7 +45,7 @@ def test_action_label_every_template():
       "two people walk up to each other and shake hands": "shake_hands",
       "a person walks up and pushes the other, who steps back": "pushed_step_back",
       "a person approaches and the other waves at them": "wave",
-      "a person reaches out and touches the box with one hand": "touch_object",
+      "a person steps along the table and touches it with one hand": "touch_object",
       "a person pushes the other, who gets out of the way": "pushed_get_away",
       "two people walk past each other": "walk_past_person",
       "a person walks around the table to a spot beyond it and stops": "walk_around_furniture",

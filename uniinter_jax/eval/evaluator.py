@@ -41,7 +41,7 @@ import optax
 
 from uniinter_jax import skeleton as sk
 
-VERSION = 3  # bump when features, architecture, labels or training data change meaning
+VERSION = 4  # bump when features, architecture, labels or training data change meaning
 
 METADATA_FILE = "metadata.json"
 PARAMS_DIR = "params"
@@ -60,7 +60,7 @@ _NOUN = r"[a-z]+"
 ACTION_TEMPLATES: tuple[tuple[str, str, str], ...] = (
     # (task, caption regex, class)
     ("hoi", rf"a person walks to the {_NOUN}, picks it up and carries it", "carry_object"),
-    ("hoi", rf"a person reaches out and touches the {_NOUN} with one hand", "touch_object"),
+    ("hoi", rf"a person steps along the {_NOUN} and touches it with one hand", "touch_object"),
     ("compound", rf"a person picks up the {_NOUN} and carries it past the {_NOUN} to another person",
      "carry_to_person"),
     ("hhi", r"two people walk up to each other and shake hands", "shake_hands"),
