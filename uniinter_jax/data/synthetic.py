@@ -800,7 +800,7 @@ def _probe_hoi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sam
   step = rng.uniform(0.30, 0.35)
   mo.walk(plan, [start, start + left * side * step], 1, 1.2 * speed)  # frame 0: both modes alike
   plan.yaw[:] = yaw0  # a side step: the subject keeps facing the table,
-  plan.amp *= 0.5  # with short strides (the free arm swings clear of the box)
+  plan.amp *= 0.5  # with short strides (the free arm swings clear of the table)
   joints = mo.forward_kinematics(plan, scale)
   # the top face near its edge, just outside the stepping side's shoulder (within reach at every
   # scale), reached from frame t0 to t0 + 12
