@@ -130,8 +130,8 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
     # The skip's gate blends logits (model.input_skip_blend="logits"). The gated mixture
     # ("mixture") is better from ~1,200 steps (teacher-forced error at t = 50 0.27-0.29 voxel
     # against 0.64-0.70, contact F1, HHI FID) but much worse early, while the U-Net's own
-    # distribution is still flat (the README's 240-step hoi job: HOI MPJPE 20.2 cm against 14.5):
-    # docs/results.md, fourth round.
+    # distribution is still flat (the README's hoi job of the time, 240 steps: HOI MPJPE
+    # 20.2 cm against 14.5): docs/results.md, fourth round.
     c.loss.rec_norm = "target"
     c.loss.ori_weight = 0.1
     # train.log_grad_shares stays off: its per-term backward passes compile a second program
