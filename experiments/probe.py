@@ -19,6 +19,9 @@ from absl import app, flags
 _WORKDIRS = flags.DEFINE_list("workdir", None, "training runs to probe (comma-separated)", required=True)
 _OUT = flags.DEFINE_string("out", None, "output directory (default <first workdir>/eval)")
 _CONDS = flags.DEFINE_integer("num_conditions", 4, "probe conditions per task")
+_SPLIT = flags.DEFINE_enum("split", "probe", ["probe", "train", "test"],
+                           "whose probe conditions: the probe split's (unseen in training) or the train / test "
+                           "split's own (train: seen in every mode)")
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "samples per probe condition")
 _DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps")
 _ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta")
@@ -65,7 +68,8 @@ def probe_run(workdir: str, key) -> dict:
            "noise_sensitivity_cm": generative.sensitivity(gen, batch, _SENS_TS, jax.random.fold_in(k, 1)),
            "probe": generative.probe_coverage(gen, task, num_conditions=_CONDS.value, num_samples=_SAMPLES.value,
                                               num_steps=_DDIM.value, key=jax.random.fold_in(k, 2),
-                                              guidance_weight=_GUIDANCE.value, eta=_ETA.value)}
+                                              guidance_weight=_GUIDANCE.value, eta=_ETA.value,
+                                              split=_SPLIT.value)}
     row["wall_s"] = time.perf_counter() - t0
     out["tasks"][task] = row
     print(f"{os.path.basename(workdir)} {task}: modes {np.round(row['probe']['fractions'], 2).tolist()} "
@@ -95,7 +99,8 @@ def markdown(results: list[dict]) -> str:
       ns = row["noise_sensitivity_cm"]
       p = row["probe"]
       lines.append(f"noise sensitivity (cm): " + ", ".join(f"t={t}: {v:.2f}" for t, v in ns.items()) + "  ")
-      lines.append(f"probe modes {p['modes']} (data {p['probs']}): fractions "
+      lines.append(f"probe modes {p['modes']} (data {p['probs']}; {p['split']} split, {p['num_conditions']} "
+                   f"conditions): fractions "
                    f"{[round(f, 2) for f in p['fractions']]}, min over conditions {p['min_fraction']:.2f}; "
                    f"nearest mode {p['nearest_mode_cm']:.1f} cm; diversity {p['sample_diversity_cm']:.1f} cm "
                    f"(data {p['data_diversity_cm']:.1f} cm)\n")
@@ -117,7 +122,7 @@ def main(argv):
     f.write(md)
   with open(os.path.join(out, "probe.json"), "w") as f:
     json.dump({"runs": results, "settings": {"num_conditions": _CONDS.value, "num_samples": _SAMPLES.value,
-                                             "num_steps": _DDIM.value, "eta": _ETA.value,
+                                             "num_steps": _DDIM.value, "eta": _ETA.value, "split": _SPLIT.value,
                                              "guidance": _GUIDANCE.value, "num_windows": _WINDOWS.value,
                                              "seed": _SEED.value},
                "wall_s": time.perf_counter() - t0}, f, indent=2)

@@ -439,6 +439,28 @@ def test_train_and_test_splits_show_each_probe_condition_in_every_mode(split):
     sy.ProbeSpec(("a", "b"), (0.3, 0.7))
 
 
+@pytest.mark.parametrize("task", ["hoi", "hhi"])
+def test_split_probe_conditions_are_the_splits_own_groups_in_every_mode(task):
+  cfg = sy.SyntheticConfig(sequences_per_task=40)
+  ds = sy.SyntheticDataset(cfg, "train", task)
+  probed = [g for g in range(len(ds) // 2) if ds.probe_mode(2 * g) is not None]
+  conds = sy.split_probe_conditions(cfg, task, "train")
+  assert len(conds) == len(probed) > 0
+  for g, modes in zip(probed, conds):
+    assert [probes.mode_of(task, m.joints, m) for m in modes] == [0, 1]
+    for k in (0, 1):  # sample 2g + k of the split is mode probe_mode(2g + k) of this condition
+      np.testing.assert_array_equal(ds[2 * g + k].joints, modes[ds.probe_mode(2 * g + k)].joints)
+  assert len(sy.split_probe_conditions(cfg, task, "train", limit=1)) == 1
+  probe = sy.split_probe_conditions(cfg, task, "probe", limit=2)
+  np.testing.assert_array_equal(probe[1][0].joints, sy.probe_modes(cfg, task, 1)[0].joints)
+  with pytest.raises(ValueError, match="limit"):
+    sy.split_probe_conditions(cfg, task, "probe")
+  with pytest.raises(ValueError, match="split"):
+    sy.split_probe_conditions(cfg, task, "val", limit=1)
+  with pytest.raises(ValueError, match="task"):
+    sy.split_probe_conditions(cfg, "compound", "train")
+
+
 def test_mode_coverage_counts_modes_and_distances():
   cfg = sy.SyntheticConfig()
   modes = sy.probe_modes(cfg, "hsi", 0)

@@ -129,3 +129,32 @@ def test_evaluate_cli_writes_markdown_and_json(runs, tmp_path):
   res = json.loads((out / "t.json").read_text())
   assert res["runs"][0]["step"] == 5 and res["settings"]["num_steps"] == 2
   assert (out / "t.md").read_text().startswith("# Evaluation")
+
+
+@pytest.mark.parametrize("split", ["probe", "train"])
+def test_probe_coverage_on_the_probe_and_the_train_split(runs, split):
+  from uniinter_jax.data import synthetic as sy
+  from uniinter_jax.eval import generative
+  heat, _, _ = runs
+  g = Generator.from_workdir(heat, chunk=4)
+  if split == "train":
+    # the run's own train split: 2 sequences per task, one pair, no probe condition among them
+    with pytest.raises(ValueError, match="holds no probe condition"):
+      generative.probe_coverage(g, "hoi", num_conditions=2, num_samples=2, num_steps=2, key=jax.random.key(0),
+                                split=split)
+    g.config.data.synthetic_sequences = 64  # as the tiny presets train
+  r = generative.probe_coverage(g, "hoi", num_conditions=2, num_samples=2, num_steps=2, key=jax.random.key(0),
+                                split=split)
+  assert r["split"] == split and r["num_conditions"] == len(r["per_condition"]) == 2
+  d = g.config.data
+  cfg = sy.SyntheticConfig(sequences_per_task=int(d.synthetic_sequences), seed=int(d.synthetic_seed),
+                           num_frames=max(int(d.synthetic_frames), int(g.setup.model.num_frames), 40))
+  conds = sy.split_probe_conditions(cfg, "hoi", split, 2)
+  for c, (a, b) in zip(r["per_condition"], conds):
+    np.testing.assert_allclose(sum(c["fractions"]), 1.0, rtol=1e-6)  # 2 samples, each in one mode
+    # the data's diversity is that of this split's conditions: 2 p0 p1 d(mode 0, mode 1) over the T frames
+    d = np.linalg.norm(np.asarray(a.joints[:T], np.float64) - np.asarray(b.joints[:T], np.float64), axis=-1).mean()
+    np.testing.assert_allclose(c["data_diversity_cm"], 0.5 * d * 100.0, rtol=1e-6)
+  with pytest.raises(ValueError, match="split"):
+    generative.probe_coverage(g, "hoi", num_conditions=1, num_samples=1, num_steps=1, key=jax.random.key(0),
+                              split="val")

@@ -29,7 +29,8 @@ samples are unchanged): the data itself then holds the condition's modes at thei
 probabilities, as a multimodal conditional should, instead of one arbitrary mode per
 condition that a model can only memorise. The probe split holds the probe conditions only
 (`probe_modes(config, task, i)` gives every mode of condition i, `ds[i]` one mode drawn at
-its probability). The rules that tell the modes apart from
+its probability; `split_probe_conditions(config, task, split)` every mode of a split's probe
+conditions, the train split's included). The rules that tell the modes apart from
 joints are in `uniinter_jax.eval.probes`.
 
 Contact labels: HOI/compound `contact` is "wrist within 0.10 m of an object
@@ -206,6 +207,41 @@ def probe_modes(config: SyntheticConfig | None, task: str, i: int) -> tuple[Samp
   return tuple(dataclasses.replace(_PROBE_GENERATORS[task](np.random.default_rng(ss), config, m),
                                    name=f"{task}_probe_{int(i):05d}_{name}").validate()
                for m, name in enumerate(PROBES[task].modes))
+
+
+def split_probe_conditions(config: SyntheticConfig | None, task: str, split: str,
+                           limit: int | None = None) -> list[tuple[Sample, ...]]:
+  """The probe conditions of `split`, each as every one of its modes (the order of
+  `PROBES[task].modes`).
+
+  "probe": conditions 0, 1, ... of the probe split (`probe_modes`), `limit` of them (required).
+  "train" / "test": the split's own probe conditions, in index order (at most `limit`). These are the
+  groups (n g, ..., n g + n - 1) of n = len(modes) samples that show one condition once in
+  every mode, so a model trained on "train" has seen each of its conditions in both modes.
+  """
+  config = SyntheticConfig() if config is None else config
+  if task not in PROBES:
+    raise ValueError(f"task: expected one of {tuple(PROBES)} (the tasks with a probe), got {task!r}")
+  if split not in SPLITS:
+    raise ValueError(f"split: expected one of {tuple(SPLITS)}, got {split!r}")
+  if split == "probe":
+    if limit is None or int(limit) < 1:
+      raise ValueError(f"limit: the probe split needs a number of conditions >= 1, got {limit!r}")
+    return [probe_modes(config, task, i) for i in range(int(limit))]
+  ds = SyntheticDataset(config, split, task)
+  spec, out = PROBES[task], []
+  head = [int(config.seed), SPLITS[split], _TASK_IDS[task]]
+  n = len(spec.modes)
+  for g in range(len(ds) // n):
+    if limit is not None and len(out) >= int(limit):
+      break
+    if ds._probe(g * n) is None:
+      continue
+    ss = np.random.SeedSequence(head + [g, 3])  # the stream `_probe` gives every sample of group g
+    out.append(tuple(dataclasses.replace(_PROBE_GENERATORS[task](np.random.default_rng(ss), config, m),
+                                         name=f"{task}_{split}_probe_group{g:05d}_{name}").validate()
+                     for m, name in enumerate(spec.modes)))
+  return out
 
 
 def make_datasets(config: SyntheticConfig | None = None, split: str = "train") -> dict[str, SyntheticDataset]:

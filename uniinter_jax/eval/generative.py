@@ -94,9 +94,12 @@ def _pairwise_cm(x: np.ndarray) -> float:
 
 
 def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int = 20, num_steps: int = 10,
-                   key: jax.Array, guidance_weight=None, eta: float = 0.0) -> dict:
+                   key: jax.Array, guidance_weight=None, eta: float = 0.0, split: str = "probe") -> dict:
   """Samples `num_samples` motions for each of the first `num_conditions` probe conditions of
-  `task` (synthetic probe split, window from frame 0, the probe's own subject) and scores them.
+  `task` (window from frame 0, the probe's own subject) and scores them. `split`: "probe" (the
+  probe split: conditions no training run has seen) or "train" / "test" (that split's own probe
+  conditions, `synthetic.split_probe_conditions`: on "train", conditions the run has seen in
+  every mode; fewer than `num_conditions` when the split holds fewer).
 
   Returns {"modes": names, "probs": the data's probabilities, "fractions": mean over conditions
   of each mode's fraction, "min_fraction": the smallest fraction of any mode in any condition,
@@ -105,9 +108,14 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
   for two independent ground-truth draws (sum_{i != j} p_i p_j d_ij), "per_condition": [...]}.
   """
   spec = sy.PROBES[task]
-  cfg = sy.SyntheticConfig(num_frames=max(40, int(gen.config.data.get("synthetic_frames", 60))),
-                           seed=int(gen.config.data.get("synthetic_seed", 0)))
-  conds = [sy.probe_modes(cfg, task, i) for i in range(int(num_conditions))]
+  # the run's own synthetic data (as train.data builds it), so that "train" means its train split
+  d = gen.config.data
+  cfg = sy.SyntheticConfig(sequences_per_task=int(d.get("synthetic_sequences", 64)),
+                           num_frames=max(int(d.get("synthetic_frames", 60)), int(gen.setup.model.num_frames), 40),
+                           seed=int(d.get("synthetic_seed", 0)))
+  conds = sy.split_probe_conditions(cfg, task, split, int(num_conditions))
+  if not conds:
+    raise ValueError(f"split: the {split!r} split of {task!r} holds no probe condition")
   pc = dataclasses.replace(gen.pipeline_config, test_second_subject=False)
   items = [pipeline.prepare(m[0], pc, None, train=False, start=0) for m in conds]
   batch = pipeline.collate(items)
@@ -124,7 +132,8 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
     per.append({"fractions": cov["fractions"].tolist(), "nearest_mode_cm": cov["nearest_mode_cm"],
                 "sample_diversity_cm": _pairwise_cm(x), "data_diversity_cm": float(data_div)})
   fr = np.array([p["fractions"] for p in per])
-  return {"modes": list(spec.modes), "probs": list(spec.probs), "fractions": fr.mean(0).tolist(),
+  return {"modes": list(spec.modes), "probs": list(spec.probs), "split": split, "num_conditions": len(per),
+          "fractions": fr.mean(0).tolist(),
           "min_fraction": float(fr.min()),
           "nearest_mode_cm": float(np.mean([p["nearest_mode_cm"] for p in per])),
           "sample_diversity_cm": float(np.mean([p["sample_diversity_cm"] for p in per])),
