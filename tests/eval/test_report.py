@@ -135,6 +135,7 @@ def test_evaluate_cli_writes_markdown_and_json(runs, tmp_path):
 def test_probe_coverage_on_the_probe_and_the_train_split(runs, split):
   from uniinter_jax.data import synthetic as sy
   from uniinter_jax.eval import generative
+  from uniinter_jax.train import data as train_data
   heat, _, _ = runs
   g = Generator.from_workdir(heat, chunk=4)
   if split == "train":
@@ -146,10 +147,11 @@ def test_probe_coverage_on_the_probe_and_the_train_split(runs, split):
   r = generative.probe_coverage(g, "hoi", num_conditions=2, num_samples=2, num_steps=2, key=jax.random.key(0),
                                 split=split)
   assert r["split"] == split and r["num_conditions"] == len(r["per_condition"]) == 2
-  d = g.config.data
-  cfg = sy.SyntheticConfig(sequences_per_task=int(d.synthetic_sequences), seed=int(d.synthetic_seed),
-                           num_frames=max(int(d.synthetic_frames), int(g.setup.model.num_frames), 40))
-  conds = sy.split_probe_conditions(cfg, "hoi", split, 2)
+  conds = sy.split_probe_conditions(train_data.synthetic_config(g.config), "hoi", split, 2)
+  if split == "train":  # the conditions are the run's own train samples (what train.data.datasets reads)
+    train_hoi = train_data.datasets(g.config, "synthetic", None, "train")[list(g.config.data.tasks).index("hoi")]
+    first = next(i for i in range(len(train_hoi)) if train_hoi.probe_mode(i) is not None)
+    np.testing.assert_array_equal(train_hoi[first].joints, conds[0][train_hoi.probe_mode(first)].joints)
   for c, (a, b) in zip(r["per_condition"], conds):
     np.testing.assert_allclose(sum(c["fractions"]), 1.0, rtol=1e-6)  # 2 samples, each in one mode
     # the data's diversity is that of this split's conditions: 2 p0 p1 d(mode 0, mode 1) over the T frames

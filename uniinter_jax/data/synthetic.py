@@ -230,15 +230,14 @@ def split_probe_conditions(config: SyntheticConfig | None, task: str, split: str
     return [probe_modes(config, task, i) for i in range(int(limit))]
   ds = SyntheticDataset(config, split, task)
   spec, out = PROBES[task], []
-  head = [int(config.seed), SPLITS[split], _TASK_IDS[task]]
   n = len(spec.modes)
   for g in range(len(ds) // n):
     if limit is not None and len(out) >= int(limit):
       break
-    if ds._probe(g * n) is None:
+    probe = ds._probe(g * n)  # (the stream every sample of group g is drawn from, its mode)
+    if probe is None:
       continue
-    ss = np.random.SeedSequence(head + [g, 3])  # the stream `_probe` gives every sample of group g
-    out.append(tuple(dataclasses.replace(_PROBE_GENERATORS[task](np.random.default_rng(ss), config, m),
+    out.append(tuple(dataclasses.replace(_PROBE_GENERATORS[task](np.random.default_rng(probe[0]), config, m),
                                          name=f"{task}_{split}_probe_group{g:05d}_{name}").validate()
                      for m, name in enumerate(spec.modes)))
   return out

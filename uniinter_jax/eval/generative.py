@@ -21,6 +21,7 @@ from uniinter_jax.data import pipeline
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import make_denoise_fn
+from uniinter_jax.train import data as train_data
 
 
 def _x0(gen, joints: jax.Array) -> jax.Array:
@@ -108,12 +109,8 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
   for two independent ground-truth draws (sum_{i != j} p_i p_j d_ij), "per_condition": [...]}.
   """
   spec = sy.PROBES[task]
-  # the run's own synthetic data (as train.data builds it), so that "train" means its train split
-  d = gen.config.data
-  cfg = sy.SyntheticConfig(sequences_per_task=int(d.get("synthetic_sequences", 64)),
-                           num_frames=max(int(d.get("synthetic_frames", 60)), int(gen.setup.model.num_frames), 40),
-                           seed=int(d.get("synthetic_seed", 0)))
-  conds = sy.split_probe_conditions(cfg, task, split, int(num_conditions))
+  # the run's own synthetic data, so that "train" means its train split
+  conds = sy.split_probe_conditions(train_data.synthetic_config(gen.config), task, split, int(num_conditions))
   if not conds:
     raise ValueError(f"split: the {split!r} split of {task!r} holds no probe condition")
   pc = dataclasses.replace(gen.pipeline_config, test_second_subject=False)

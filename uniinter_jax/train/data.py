@@ -45,15 +45,22 @@ def pipeline_config(config, source: str) -> pipeline.PipelineConfig:
                                  yaw_augment=bool(d.yaw_augment), **kw)
 
 
+def synthetic_config(config, tasks=None) -> synthetic.SyntheticConfig:
+  """The synthetic benchmark a run with `config` trains and tests on (`tasks`: the
+  SyntheticConfig default when None)."""
+  d = config.data
+  kw = {} if tasks is None else {"tasks": tuple(tasks)}
+  return synthetic.SyntheticConfig(sequences_per_task=int(d.synthetic_sequences),
+                                   num_frames=max(int(d.synthetic_frames), int(config.model.num_frames), 40),
+                                   seed=int(d.synthetic_seed), **kw)
+
+
 def datasets(config, source: str, root: str | None, split: str = "train") -> list:
   tasks = list(config.data.tasks)
   if source == "synthetic":
     if config.data.include_compound and "compound" not in tasks:
       tasks.append("compound")
-    cfg = synthetic.SyntheticConfig(sequences_per_task=int(config.data.synthetic_sequences),
-                                    num_frames=max(int(config.data.synthetic_frames), int(config.model.num_frames), 40),
-                                    seed=int(config.data.synthetic_seed), tasks=tuple(tasks))
-    return list(synthetic.make_datasets(cfg, split).values())
+    return list(synthetic.make_datasets(synthetic_config(config, tasks), split).values())
   if source == "motion":  # a HumanML3D-layout folder of motion files (data.motion_format, data.body_model)
     from uniinter_jax.data import motion_files
     fmt = str(config.data.get("motion_format", "humanml3d"))
