@@ -162,8 +162,8 @@ def test_fused_step_loss_matches_dense_with_the_same_draws(tiny_step_inputs, mon
   loss_f, m_f = jax.jit(lambda p: step.loss_fn(p, fused, batch, key, ids))(params)
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
 
-  def same_draws(key, ids, shape, num_steps):  # the fused path's draws, unfolded
-    t, key_data, u, v = step._scalar_draws(key, ids, num_steps, None, True)
+  def same_draws(key, ids, shape, num_steps, band, band_prob):  # the fused path's draws, unfolded
+    t, key_data, u, v = step._scalar_draws(key, ids, num_steps, None, True, band, band_prob)
     return t, unfold_motion(_fused_noise(step, key_data, folded), cfg.num_frames, cfg.num_joints), u, v
 
   monkeypatch.setattr(step, "_per_sample_draws", same_draws)
@@ -171,6 +171,34 @@ def test_fused_step_loss_matches_dense_with_the_same_draws(tiny_step_inputs, mon
   np.testing.assert_allclose(loss_f, loss_d, rtol=1e-5)
   for name in m_d:
     np.testing.assert_allclose(m_f[name], m_d[name], rtol=1e-4, atol=1e-7, err_msg=name)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_step_draws_its_timesteps_from_the_configured_band(tiny_step_inputs, monkeypatch, fused):
+  from experiments.configs import base
+  from uniinter_jax.train import Setup, step
+  _, batch, params = tiny_step_inputs
+  config = base.get_config("unified", "tiny")
+  config.data.text_encoder = "hash"
+  assert Setup.from_config(config).timestep_band is None  # official default: t ~ U{1, N - 1}
+  config.diffusion.timestep_band, config.diffusion.timestep_band_prob = (700, 700), 1.0
+  banded = Setup.from_config(config)
+  banded = dataclasses.replace(banded, loss=dataclasses.replace(banded.loss, fused=fused))
+  drawn = []
+  draws = step._scalar_draws
+
+  def spy(*args):  # records the diffusion steps the loss drew (traced, so returned through jit)
+    out = draws(*args)
+    drawn.append(out[0])
+    return out
+
+  monkeypatch.setattr(step, "_scalar_draws", spy)
+  ids = jnp.arange(2, dtype=jnp.int32)
+  t = jax.jit(lambda p: (step.loss_fn(p, banded, batch, jax.random.key(5), ids), drawn[-1])[1])(params)
+  np.testing.assert_array_equal(t, [700, 700])
+  config.diffusion.timestep_band = (700, 1000)
+  with pytest.raises(ValueError, match=r"config.diffusion.timestep_band / timestep_band_prob: band"):
+    Setup.from_config(config)
 
 
 def test_microbatched_gradient_equals_whole_batch(tiny_step_inputs):

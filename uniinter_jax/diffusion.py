@@ -5,7 +5,8 @@ Pure functions; all randomness comes from explicit PRNG keys (same key, same res
 Conventions (as the official `models/diffusion.py`):
   * N training steps (default 1000), t in {0, ..., N - 1}; alpha_bar[t] = prod_{s <= t} (1 - beta_s),
     so even t = 0 carries a little noise (alpha_bar[0] = 1 - beta_0).
-  * Training draws t ~ U{1, ..., N - 1} and the network predicts x0 directly.
+  * Training draws t ~ U{1, ..., N - 1} and the network predicts x0 directly (a switch,
+    `draw_timesteps`' band, draws part of the batch from a range of t instead: a deviation).
   * DDIM with S steps visits t = 1 + i * (N // S), i = S - 1, ..., 0 (official S = 100:
     991, 981, ..., 11, 1); the step from t = 1 goes to t_prev = 0 and the sampler returns
     the last x0 prediction (the one made at t = 1).
@@ -153,10 +154,53 @@ def predict_noise(schedule: Schedule, x_t: jax.Array, t: jax.Array, x0_hat: jax.
   return (x_t - jnp.sqrt(abar) * x0_hat) / jnp.sqrt(1.0 - abar)
 
 
-def sample_timesteps(key: jax.Array, batch_size: int, num_steps: int) -> jax.Array:
-  """Training timesteps t ~ U{1, ..., num_steps - 1} (official). Returns int32[batch_size]."""
+def check_timestep_band(num_steps: int, band, band_prob: float) -> None:
+  """Validate a training-timestep band (`draw_timesteps`); raises ValueError naming the argument."""
   _check_num_steps(num_steps)
-  return jax.random.randint(key, (batch_size,), 1, num_steps, dtype=jnp.int32)
+  p = float(band_prob)
+  if not 0.0 <= p <= 1.0:
+    raise ValueError(f"band_prob: expected a probability in [0, 1], got {band_prob!r}")
+  if p == 0.0:
+    return
+  if band is None or len(band) != 2:
+    raise ValueError(f"band: expected (lo, hi) when band_prob > 0, got {band!r}")
+  lo, hi = band
+  if int(lo) != lo or int(hi) != hi or not 1 <= lo <= hi <= num_steps - 1:
+    raise ValueError(f"band: expected integers 1 <= lo <= hi <= num_steps - 1 = {num_steps - 1}, got {band!r}")
+
+
+def draw_timesteps(key: jax.Array, shape: tuple[int, ...], num_steps: int, *, band=None,
+                   band_prob: float = 0.0) -> jax.Array:
+  """Training timesteps of any `shape` (int32): t ~ U{1, ..., N - 1} (official), or, with
+  band_prob > 0, the mixture: with probability band_prob t ~ U{lo, ..., hi}, else
+  t ~ U{1, ..., N - 1} (`timestep_probabilities` gives the law). band_prob = 0 is the
+  official draw (the same t from the same key). Drawing t from another law than the uniform
+  one reweights the x0 objective by p(t) / U(t) (no importance correction is applied)."""
+  check_timestep_band(num_steps, band, band_prob)
+  t = jax.random.randint(key, shape, 1, num_steps, dtype=jnp.int32)
+  if float(band_prob) == 0.0:
+    return t
+  k_in, k_band = jax.random.split(jax.random.fold_in(key, 1))
+  in_band = jax.random.uniform(k_in, shape) < float(band_prob)
+  t_band = jax.random.randint(k_band, shape, int(band[0]), int(band[1]) + 1, dtype=jnp.int32)
+  return jnp.where(in_band, t_band, t)
+
+
+def timestep_probabilities(num_steps: int, *, band=None, band_prob: float = 0.0) -> np.ndarray:
+  """f64[N]: P(t) of `draw_timesteps` (P(0) = 0)."""
+  check_timestep_band(num_steps, band, band_prob)
+  p = np.zeros(num_steps)
+  p[1:] = (1.0 - float(band_prob)) / (num_steps - 1)
+  if float(band_prob) > 0:
+    p[int(band[0]):int(band[1]) + 1] += float(band_prob) / (int(band[1]) - int(band[0]) + 1)
+  return p
+
+
+def sample_timesteps(key: jax.Array, batch_size: int, num_steps: int, *, band=None,
+                     band_prob: float = 0.0) -> jax.Array:
+  """Training timesteps int32[batch_size]: t ~ U{1, ..., num_steps - 1} (official), or the
+  band mixture (`draw_timesteps`)."""
+  return draw_timesteps(key, (batch_size,), num_steps, band=band, band_prob=band_prob)
 
 
 def training_inputs(key: jax.Array, schedule: Schedule, x0: jax.Array):

@@ -55,6 +55,10 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.diffusion.heatmap_eps = 0.0
   c.diffusion.p_drop_uiv = 0.0  # condition dropout (classifier-free guidance)
   c.diffusion.p_drop_text = 0.0
+  # Training timesteps: with probability timestep_band_prob, t ~ U{lo, hi} of timestep_band,
+  # else U{1, N - 1}. Official: 0 (uniform). docs/deviations.md.
+  c.diffusion.timestep_band = (500, 900)
+  c.diffusion.timestep_band_prob = 0.0
 
   c.loss = ml_collections.ConfigDict()
   c.loss.variant = "paper"  # paper | official
@@ -103,6 +107,7 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.data.synthetic_seed = 0
   c.data.random_crop = False
   c.data.yaw_augment = True
+  c.data.mirror_prob = 0.0  # left-right reflections in training (official: 0); docs/deviations.md
   c.data.num_workers = 0
   # -1: sized for the source (synthetic: 512/256/1024/0; official: the pipeline defaults).
   c.data.max_human_points = -1

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 
 import jax
 import numpy as np
@@ -98,6 +99,62 @@ def test_training_yaw_and_random_crop_keep_geometry():
     np.testing.assert_allclose(out["goal"], goal, atol=1e-4)
     assert abs(out["joints"][:, :, 1].min() - (s.joints[st:st + 16, :, 1] - s.joints[st, 0, 1]).min()) < 1e-4
   assert len(starts) > 5 and len(yaws) == 20
+
+
+def _handedness(joints):
+  """sign of (left hip - right hip) x (neck - pelvis) . forward per frame: a person, not a mirror image."""
+  from uniinter_jax import skeleton
+  lr = joints[:, skeleton.LEFT_HIP] - joints[:, skeleton.RIGHT_HIP]
+  up = joints[:, skeleton.JOINT_INDEX["neck"]] - joints[:, 0]
+  fwd = joints[:, skeleton.JOINT_INDEX["left_foot"]] + joints[:, skeleton.JOINT_INDEX["right_foot"]] \
+      - joints[:, skeleton.LEFT_ANKLE] - joints[:, skeleton.RIGHT_ANKLE]
+  return np.sign(np.einsum("ti,ti->t", np.cross(lr, up), fwd))
+
+
+def test_mirror_reflects_every_entity_and_relabels_the_subject():
+  from uniinter_jax import skeleton
+  s = dataclasses.replace(make_sample("compound", "synthetic"), text="a person raises the Left hand, then the RIGHT")
+  cfg = pipeline.PipelineConfig(**{**CFG.__dict__, "yaw_augment": False, "swap_prob": 0.0, "mirror_prob": 1.0})
+  out = pipeline.prepare(s, cfg, np.random.default_rng(0), train=True)
+  plain = pipeline.prepare(s, dataclasses.replace(cfg, mirror_prob=0.0), np.random.default_rng(0), train=True)
+  flip = np.array([-1.0, 1.0, 1.0])
+  want = (s.joints[:16] * flip)[:, list(skeleton.MIRROR)]
+  np.testing.assert_allclose(out["joints"], want - want[0, 0], atol=1e-5)
+  # The reflected subject is still a person (the relabelling undoes the reflection's handedness).
+  h = _handedness(s.joints[:16])
+  assert abs(h.sum()) == 16 and np.array_equal(_handedness(out["joints"]), h)
+  assert not np.array_equal(_handedness(s.joints[:16] * flip), h)  # unrelabelled: a mirror image
+  # Every other entity is reflected about the same plane, in the same grid frame.
+  origin = want[0, 0]
+  np.testing.assert_allclose(out["object_points"][:, :30], s.objects[0].points[:16] * flip - origin, atol=1e-5)
+  np.testing.assert_allclose(out["human_points"][:, :66], s.humans[0].points[:16] * flip - origin, atol=1e-5)
+  np.testing.assert_allclose(out["scene_points"][:200], s.scenes[0].points * flip - origin, atol=1e-5)
+  np.testing.assert_allclose(out["goal"], s.goal * flip - origin, atol=1e-5)
+  np.testing.assert_array_equal(out["contact"], plain["contact"][:, ::-1])
+  assert out["text"] == "a person raises the Right hand, then the LEFT" and plain["text"] == s.text
+  # The pelvis, a midline joint, only reflects; bone lengths are kept.
+  np.testing.assert_allclose(out["joints"][:, 0], (plain["joints"][:, 0]) * flip, atol=1e-5)
+  bones = lambda j: np.linalg.norm(j[:, list(skeleton.BONE_PARENTS)] - j[:, [c for _, c in skeleton.BONES]], axis=-1)
+  np.testing.assert_allclose(bones(out["joints"]), bones(plain["joints"])[:, [skeleton.BONES.index(
+      (skeleton.MIRROR[p], skeleton.MIRROR[c])) for p, c in skeleton.BONES]], atol=1e-5)
+
+
+def test_mirror_probability_and_the_official_draws_without_it():
+  s = dataclasses.replace(make_sample("hoi", "synthetic"), text="reach with the left hand")
+  base = dataclasses.replace(CFG, random_crop=True)
+  half = dataclasses.replace(base, mirror_prob=0.5)
+  texts = [pipeline.prepare(s, half, np.random.default_rng(i), train=True)["text"] for i in range(400)]
+  frac = np.mean([t == "reach with the right hand" for t in texts])
+  assert 0.40 < frac < 0.60, frac  # binomial sd at 400 draws: 0.025
+  for i in range(3):  # mirror_prob 0 draws nothing: the official augmentations' numbers, unchanged
+    a = pipeline.prepare(s, base, np.random.default_rng(i), train=True)
+    b = pipeline.prepare(s, dataclasses.replace(base, mirror_prob=0.0), np.random.default_rng(i), train=True)
+    np.testing.assert_array_equal(a["joints"], b["joints"])
+  test = pipeline.prepare(s, dataclasses.replace(base, mirror_prob=1.0), None, train=False)
+  assert test["text"] == s.text  # never at test
+  assert pipeline.mirror_text("leftover rights, left-handed") == "leftover rights, right-handed"
+  with pytest.raises(ValueError, match=r"mirror_prob: expected in \[0, 1\], got 1.5"):
+    pipeline.PipelineConfig(mirror_prob=1.5)
 
 
 def test_errors_name_the_problem():

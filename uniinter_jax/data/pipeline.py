@@ -14,16 +14,22 @@ manip/behave/trumans and the centre crop `L // 2 - T // 2` for ntu/chi3d
 (random crops are an option for training); yaw theta ~ U[0, 2 pi) with
 R = [[c, 0, s], [0, 1, 0], [-s, 0, c]]; for two-person data the subject is
 chosen at random in training and the second person at test.
+
+A deviation, off by default (`PipelineConfig.mirror_prob`, docs/deviations.md): training
+may also reflect a sample left-right (x -> -x after the yaw, every entity with it), relabel
+the subject's joints (`skeleton.MIRROR`), swap the hand-contact labels and the words "left" /
+"right" in the text, as HumanML3D's mirrored copies do.
 """
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uniinter_jax import heatmap, uiv
+from uniinter_jax import heatmap, skeleton, uiv
 from uniinter_jax.data.official import CENTRE_CROP_CLASSES
 from uniinter_jax.data.sample import TASKS, Entity, Sample
 from uniinter_jax.grid import Grid
@@ -47,6 +53,8 @@ class PipelineConfig:
   yaw_augment: training rotates every entity by a random yaw (official: on).
   swap_prob: training probability that the second person is the subject (official 0.5).
   test_second_subject: at test the second person is the subject (official: True).
+  mirror_prob: training probability of a left-right reflection (`mirror_text`; official 0:
+    none). At 0 no random number is drawn for it, so the other draws are the official ones.
   max_*_points: padded point counts per UIV channel (per frame for humans,
     objects and dynamic scenes, in all for the static scene). A sample with
     more points raises an error naming the field: nothing is dropped silently.
@@ -56,6 +64,7 @@ class PipelineConfig:
   yaw_augment: bool = True
   swap_prob: float = 0.5
   test_second_subject: bool = True
+  mirror_prob: float = 0.0
   max_human_points: int = 10475
   max_object_points: int = 8192
   max_scene_points: int = 65536
@@ -66,6 +75,8 @@ class PipelineConfig:
       raise ValueError(f"num_frames: expected >= 2, got {self.num_frames}")
     if not 0.0 <= self.swap_prob <= 1.0:
       raise ValueError(f"swap_prob: expected in [0, 1], got {self.swap_prob}")
+    if not 0.0 <= self.mirror_prob <= 1.0:
+      raise ValueError(f"mirror_prob: expected in [0, 1], got {self.mirror_prob}")
     for f in ("max_human_points", "max_object_points", "max_scene_points", "max_dynamic_scene_points"):
       if getattr(self, f) < 0:
         raise ValueError(f"{f}: expected >= 0, got {getattr(self, f)}")
@@ -75,6 +86,19 @@ def yaw_matrix(theta: float) -> np.ndarray:
   """Rotation about +y by theta (radians), the official augmentation's matrix."""
   c, s = np.cos(theta), np.sin(theta)
   return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], np.float64)
+
+
+_LEFT_RIGHT = re.compile(r"\b(left|right)\b", re.IGNORECASE)
+
+
+def mirror_text(text: str) -> str:
+  """The caption of a left-right mirrored motion: every whole word "left" <-> "right" (case
+  kept for a capitalised or upper-case word); "leftover" or "righteous" stay."""
+  def swap(m):
+    w = m.group(0)
+    new = "right" if w.lower() == "left" else "left"
+    return new.upper() if w.isupper() else new.capitalize() if w[0].isupper() else new
+  return _LEFT_RIGHT.sub(swap, text)
 
 
 def _pad(name: str, field: str, entities, limit: int, T: int, static: bool, where: str):
@@ -118,7 +142,8 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     sample: a whole sequence (world metres).
     config: the preparation settings.
     rng: randomness for the training augmentations (required when train).
-    train: apply the training augmentations (subject swap, yaw, random crop).
+    train: apply the training augmentations (subject swap, yaw, mirror when
+      `config.mirror_prob` > 0, random crop).
     start: test mode only: crop from this frame instead of the official start frame
       (e.g. the evaluation windows of `window_starts`).
   Returns:
@@ -127,7 +152,7 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     f32[Ns, 3] / scene_mask bool[Ns] (static); dyn_scene_points f32[T, Nd, 3] /
     dyn_scene_mask; goal f32[3] and has_goal bool; contact bool[T, 2] and
     has_contact bool; task int32; origin f32[3] (world position of the grid
-    origin, after the yaw); yaw f32 (radians applied before the crop);
+    origin, after the yaw and any mirror); yaw f32 (radians applied before the crop);
     start int32 (crop start). Plus "text", "dataset", "name" and "body_source"
     (`Sample.body_source`) strings.
   """
@@ -148,8 +173,11 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
       joints = np.asarray(sample.partner_joints, np.float64)
       humans = [Entity(np.asarray(sample.subject_body), None, "partner")] + humans[1:]
   theta = float(rng.uniform(0.0, 2.0 * np.pi)) if (train and config.yaw_augment) else 0.0
+  mirrored = bool(train and config.mirror_prob > 0 and rng.uniform() < config.mirror_prob)
   R = yaw_matrix(theta)
-  rot = (lambda p: np.asarray(p, np.float64) @ R.T) if theta else (lambda p: np.asarray(p, np.float64))
+  if mirrored:
+    R = np.diag([-1.0, 1.0, 1.0]) @ R  # the yaw, then x -> -x
+  rot = (lambda p: np.asarray(p, np.float64) @ R.T) if (theta or mirrored) else (lambda p: np.asarray(p, np.float64))
   if start is not None:
     if train:
       raise ValueError("start: only for test-mode preparation (train=False)")
@@ -167,6 +195,8 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
       raise ValueError(f"{where}: official start frame {start} does not fit {T} frames in {L}")
   sl = slice(start, start + T)
   joints = rot(joints)[sl]
+  if mirrored:
+    joints = joints[:, skeleton.MIRROR]  # the reflected left wrist is the new right wrist
   origin = joints[0, 0].copy()
 
   def frame(e: Entity) -> Entity:
@@ -197,12 +227,15 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
   out["has_goal"] = np.bool_(has_goal)
   has_contact = sample.contact is not None
   out["contact"] = np.asarray(sample.contact, bool)[sl] if has_contact else np.zeros((T, 2), bool)
+  if mirrored:
+    out["contact"] = out["contact"][:, ::-1].copy()  # (left, right) hands relabelled with the joints
   out["has_contact"] = np.bool_(has_contact)
   out["task"] = np.int32(TASK_IDS[sample.task])
   out["origin"] = origin.astype(np.float32)
   out["yaw"] = np.float32(theta)
   out["start"] = np.int32(start)
-  out["text"], out["dataset"], out["name"] = sample.text, sample.dataset, sample.name
+  out["text"], out["dataset"], out["name"] = (mirror_text(sample.text) if mirrored else sample.text), \
+      sample.dataset, sample.name
   out["body_source"] = sample.body_source
   return out
 

@@ -42,7 +42,8 @@ def pipeline_config(config, source: str) -> pipeline.PipelineConfig:
     elif f in defaults:
       kw[f] = defaults[f]
   return pipeline.PipelineConfig(num_frames=int(config.model.num_frames), random_crop=bool(d.random_crop),
-                                 yaw_augment=bool(d.yaw_augment), **kw)
+                                 yaw_augment=bool(d.yaw_augment), mirror_prob=float(d.get("mirror_prob", 0.0)),
+                                 **kw)
 
 
 def synthetic_config(config, tasks=None) -> synthetic.SyntheticConfig:

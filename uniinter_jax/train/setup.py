@@ -171,6 +171,8 @@ class Setup:
   p_drop_uiv: float
   p_drop_text: float
   ema_decay: float
+  timestep_band: tuple[int, int] | None = None  # (lo, hi): `diffusion.draw_timesteps`
+  timestep_band_prob: float = 0.0  # official: 0 (t ~ U{1, N - 1})
 
   @classmethod
   def from_config(cls, config) -> "Setup":
@@ -178,12 +180,19 @@ class Setup:
     d = config.diffusion
     scale = diffusion.target_scale_for(str(d.get("target_norm", "sum")), float(d.target_scale),
                                        model.grid_shape, float(d.sigma))
+    band_prob = float(d.get("timestep_band_prob", 0.0))
+    band = tuple(int(v) for v in d.get("timestep_band", ())) or None
+    try:
+      diffusion.check_timestep_band(int(d.num_steps), band, band_prob)
+    except ValueError as e:
+      raise ValueError(f"config.diffusion.timestep_band / timestep_band_prob: {e}") from None
     return cls(model=model, grid=grid_for(model),
                schedule=diffusion.make_schedule(d.schedule, int(d.num_steps)),
                loss=loss_config(config), tx=optimizer(config), lr=learning_rate(config),
                sigma=float(d.sigma), heatmap_eps=float(d.heatmap_eps), target_scale=scale,
                p_drop_uiv=float(d.p_drop_uiv), p_drop_text=float(d.p_drop_text),
-               ema_decay=float(config.optim.ema_decay))
+               ema_decay=float(config.optim.ema_decay),
+               timestep_band=band if band_prob > 0 else None, timestep_band_prob=band_prob)
 
 
 def _text_kind(config) -> str:

@@ -43,29 +43,30 @@ def _sample_ids(batch: dict, axis_name) -> jax.Array:
   return (offset + jnp.arange(b)).astype(jnp.int32)
 
 
-def _scalar_draws(key, ids, num_steps: int, noise_shape, rbg_noise: bool):
+def _scalar_draws(key, ids, num_steps: int, noise_shape, rbg_noise: bool, band=None, band_prob: float = 0.0):
   """Per-sample (t, noise or RngBitGenerator key data u32[B, 4], u_uiv, u_text).
 
   rbg_noise: instead of threefry noise of `noise_shape`, return key data for XLA's
   RngBitGenerator (`_noise_block`), whose noise XLA's CPU backend draws without
   materialising threefry's counters and rounds (several u32 arrays of the noise's size); one
   unbatched draw per sample (a batched RngBitGenerator would mix the samples), so the noise
-  is still a function of the sample id only.
+  is still a function of the sample id only. band / band_prob: the timestep law
+  (`diffusion.draw_timesteps`; band_prob 0 is the official U{1, N - 1}).
   """
   def one(i):
     k = jax.random.fold_in(key, i)
     kt, kn, ku, kx = jax.random.split(k, 4)
-    t = jax.random.randint(kt, (), 1, num_steps, dtype=jnp.int32)
+    t = diffusion.draw_timesteps(kt, (), num_steps, band=band, band_prob=band_prob)
     noise = jax.random.bits(kn, (4,), jnp.uint32) if rbg_noise else jax.random.normal(kn, noise_shape, jnp.float32)
     return t, noise, jax.random.uniform(ku, ()), jax.random.uniform(kx, ())
   return jax.vmap(one)(ids)
 
 
-def _per_sample_draws(key, ids, x0_shape, num_steps: int):
+def _per_sample_draws(key, ids, x0_shape, num_steps: int, band=None, band_prob: float = 0.0):
   """Per-sample (t int32[B], threefry noise f32[B, *x0_shape], u_uiv f32[B], u_text f32[B]) of
   the dense path; each a function of the sample id only. (The fused path draws its noise from
   RngBitGenerator, block by block: `_fused_x_t`.)"""
-  return _scalar_draws(key, ids, num_steps, x0_shape, False)
+  return _scalar_draws(key, ids, num_steps, x0_shape, False, band, band_prob)
 
 
 def _num_blocks(n: int, max_block: int = 12) -> int:
@@ -133,10 +134,12 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
   else:
     raise NotImplementedError(f"model.representation={cfg.representation!r}")
   if fused:
-    t, key_data, u_uiv, u_text = _scalar_draws(key, ids, setup.schedule.num_steps, None, True)
+    t, key_data, u_uiv, u_text = _scalar_draws(key, ids, setup.schedule.num_steps, None, True,
+                                                 setup.timestep_band, setup.timestep_band_prob)
     x_t = _fused_x_t(setup.schedule, factors, t, key_data, setup.target_scale)
   else:
-    t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps)
+    t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps,
+                                                 setup.timestep_band, setup.timestep_band_prob)
     x_t = diffusion.q_sample(setup.schedule, x0, t, noise)
   if setup.p_drop_uiv > 0 or setup.p_drop_text > 0:
     uiv, text = diffusion.mask_conditions(uiv, text, u_uiv >= setup.p_drop_uiv, u_text >= setup.p_drop_text)
