@@ -146,10 +146,14 @@ def test_mirror_probability_and_the_official_draws_without_it():
   texts = [pipeline.prepare(s, half, np.random.default_rng(i), train=True)["text"] for i in range(400)]
   frac = np.mean([t == "reach with the right hand" for t in texts])
   assert 0.40 < frac < 0.60, frac  # binomial sd at 400 draws: 0.025
-  for i in range(3):  # mirror_prob 0 draws nothing: the official augmentations' numbers, unchanged
+  for i in range(3):  # mirror_prob 0 draws nothing: the yaw, then the crop, as the official order
+    replay = np.random.default_rng(i)
+    theta = replay.uniform(0.0, 2.0 * np.pi)
+    start = int(replay.integers(0, s.num_frames - 16 + 1))
     a = pipeline.prepare(s, base, np.random.default_rng(i), train=True)
-    b = pipeline.prepare(s, dataclasses.replace(base, mirror_prob=0.0), np.random.default_rng(i), train=True)
-    np.testing.assert_array_equal(a["joints"], b["joints"])
+    assert np.isclose(a["yaw"], theta) and a["start"] == start
+    want = s.joints[start:start + 16] @ pipeline.yaw_matrix(theta).T
+    np.testing.assert_allclose(a["joints"], want - want[0, 0], atol=1e-5)
   test = pipeline.prepare(s, dataclasses.replace(base, mirror_prob=1.0), None, train=False)
   assert test["text"] == s.text  # never at test
   assert pipeline.mirror_text("leftover rights, left-handed") == "leftover rights, right-handed"
