@@ -155,6 +155,52 @@ def test_hhi_partner_and_handshake():
   assert found >= 1
 
 
+def test_hhi_beckon_walks_up_to_a_waving_partner():
+  ds = SyntheticDataset(SyntheticConfig(sequences_per_task=24), "train", "hhi")
+  found = 0
+  for i in range(len(ds)):
+    s = ds[i]
+    if "beckons" not in s.text:
+      continue
+    found += 1
+    j, pj = s.joints, s.partner_joints
+    gap = np.linalg.norm(j[:, 0, [0, 2]] - pj[:, 0, [0, 2]], axis=-1)
+    # the subject walks towards the standing partner (0.6-0.9 m, shorter for a short sequence) and
+    # stops 0.8-1.0 m from it, its pelvis ahead of where it started, facing it
+    assert np.ptp(pj[:, 0, [0, 2]], axis=0).max() < 1e-6
+    assert gap[0] - gap[-1] > 0.5 and 0.75 < gap[-1] < 1.05
+    # the partner's right hand goes above its head while the subject walks, and the left stays down
+    head = pj[:, skeleton.HEAD, 1]
+    assert (pj[:, skeleton.RIGHT_WRIST, 1] > head).sum() >= 10
+    assert (pj[:, skeleton.LEFT_WRIST, 1] < pj[:, skeleton.PELVIS, 1]).all()
+  assert found >= 3
+
+
+def test_hhi_probe_has_no_single_mode_twin():
+  """No non-probe HHI sample steps back or aside while its partner stands close in front.
+
+  Benchmark v4 had a non-probe push (the probe's partner motion, a caption at MiniLM cosine 0.81,
+  stepping back only): models pooled it with the probe and leant 0.83 to stepping back. A probe's
+  modes must be the data's only answers to a condition like it.
+  """
+  from uniinter_jax.eval import probes
+  ds = SyntheticDataset(SyntheticConfig(sequences_per_task=64), "train", "hhi")
+  probe_like = 0
+  for i in range(len(ds)):
+    s = ds[i]
+    if ds.probe_mode(i) is not None:
+      continue
+    j, pj = s.joints, s.partner_joints
+    fwd = pj[0, 0, [0, 2]] - j[0, 0, [0, 2]]
+    fwd = fwd / np.linalg.norm(fwd)
+    move = j[-1, 0, [0, 2]] - j[0, 0, [0, 2]]
+    if move @ fwd < -0.2:  # walked away from the partner: a push's answer
+      probe_like += 1
+  assert probe_like == 0
+  # and the rule that classifies the probe's modes sees both in the probe pairs of this split
+  modes = [probes.mode_of("hhi", ds[i].joints, ds[i]) for i in range(len(ds)) if ds.probe_mode(i) is not None]
+  assert set(modes) == {0, 1}
+
 def test_hsi_reaches_goal_around_obstacles():
   for i in range(len(_DS["hsi"])):
     s = _DS["hsi"][i]

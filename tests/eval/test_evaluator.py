@@ -43,7 +43,7 @@ def test_action_label_every_template():
       "a person walks to the chair, picks it up and carries it": "carry_object",
       "a person picks up the stick and carries it past the bed to another person": "carry_to_person",
       "two people walk up to each other and shake hands": "shake_hands",
-      "a person walks up and pushes the other, who steps back": "pushed_step_back",
+      "a person beckons and the other walks over to them": "beckoned_walk_over",
       "a person approaches and the other waves at them": "wave",
       "a person steps along the table and touches it with one hand": "touch_object",
       "a person pushes the other, who gets out of the way": "pushed_get_away",

@@ -7,7 +7,7 @@ floor path, and simple two-bone arm IK for reaching, carrying and hand
 contact. Tasks:
 
 - "hoi": walk to a box / stick / chair-like object, pick it up, carry it;
-- "hhi": a partner acts (offers a hand, pushes, approaches, walks past) and
+- "hhi": a partner acts (offers a hand, beckons, approaches, walks past) and
   the subject responds; the partner's body is `humans[0]`;
 - "hsi": walk around 1-3 furniture boxes to a floor goal and stop;
 - "compound": carry an object towards a partner standing inside a scene.
@@ -582,7 +582,7 @@ def _gen_hhi(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
   start, yaw0 = _subject_start(rng)
   fwd = np.array([np.sin(yaw0), np.cos(yaw0)])
   lat = np.array([np.cos(yaw0), -np.sin(yaw0)])
-  action = rng.choice(["shake hands", "push", "approach", "walk past"])
+  action = rng.choice(["shake hands", "beckon", "approach", "walk past"])
   sub = mo.Plan.standing(T, start, yaw0)
   par_yaw = yaw0 + np.pi
   targets_s, targets_p = {}, {}
@@ -606,24 +606,21 @@ def _gen_hhi(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
     targets_s[1] = (meet - 0.035 * d3, w)
     targets_p[1] = (meet + 0.035 * d3, w)
     text = "two people walk up to each other and shake hands"
-  elif action == "push":
-    gap = 0.55 * 0.5 * (scale + p_scale)
-    d_par = min(1.2, p_speed * (T - 35) / mo.FPS)
-    d_par = max(d_par, 0.3)
-    par_start = start + fwd * (gap + d_par)
+  elif action == "beckon":
+    # the partner stands ahead and waves the subject over with its raised right hand; the subject
+    # walks up to it and stops (evaluator v5 / benchmark v5: this replaced v4's non-probe push,
+    # whose partner motion and caption were the HHI probe's, with one mode only)
+    t0 = int(rng.integers(4, 10))
+    stop = rng.uniform(0.8, 1.0)
+    d_sub = min(rng.uniform(0.6, 0.9), speed * (T - t0 - 5) / mo.FPS)
+    par_start = start + fwd * (stop + d_sub) + lat * rng.uniform(-0.2, 0.2)
     par = mo.Plan.standing(T, par_start, par_yaw)
-    t_a = mo.walk(par, [par_start, start + fwd * gap], 0, p_speed)
-    back = rng.uniform(0.4, 0.6)
-    t_b = min(t_a + 3, T - 10)
-    mo.walk(sub, [start, start - fwd * back], t_b, 0.9, backward=True)
-    # the partner's hands press forward at chest height until the subject steps away
-    w = mo.ramp(T, t_a - 10, t_a) * (1 - mo.ramp(T, t_b + 6, t_b + 16))
-    chest = 1.25 * p_scale
-    for side in (0, 1):
-      off = (0.15 if side == 0 else -0.15)
-      loc = np.array([off, chest, 0.42 * p_scale])
-      targets_p[side] = (_world(par.root_xz, par.yaw, np.broadcast_to(loc, (T, 3))), w)
-    text = "a person walks up and pushes the other, who steps back"
+    t_a = mo.walk(sub, [start, par_start - fwd * stop], t0, speed)
+    t = np.arange(T)
+    loc = np.stack([-0.3 * p_scale + 0.1 * np.sin(t * 2 * np.pi / 12.0), np.full(T, 1.6 * p_scale),
+                    np.full(T, 0.15)], 1)
+    targets_p[1] = (_world(par.root_xz, par.yaw, loc), mo.ramp(T, 0, 5) * (1 - mo.ramp(T, t_a - 4, t_a + 4)))
+    text = "a person beckons and the other walks over to them"
   elif action == "approach":
     stop = rng.uniform(0.9, 1.2)
     d_par = min(1.3, p_speed * (T - 25) / mo.FPS, 1.9 - stop)

@@ -41,7 +41,7 @@ import optax
 
 from uniinter_jax import skeleton as sk
 
-VERSION = 4  # bump when features, architecture, labels or training data change meaning
+VERSION = 5  # bump when features, architecture, labels or training data change meaning
 
 METADATA_FILE = "metadata.json"
 PARAMS_DIR = "params"
@@ -52,9 +52,10 @@ PARAMS_DIR = "params"
 # `[a-z]+` (objects: box / largebox / stick / chair; furniture: table / chair /
 # bed), with its action class. The classes differ in motion: carrying (arms
 # held in front), carrying to a partner (shorter approach, longer carry),
-# shaking hands (right arm forward at waist height), being pushed (walking
-# backwards), waving (right arm raised over the head), walking past a person
-# (a walk with a small sidestep), walking around furniture (a detour) and
+# shaking hands (right arm forward at waist height), being beckoned (walking up
+# to a waving partner and stopping), being pushed (stepping back or aside),
+# waving (right arm raised over the head), walking past a person (a walk with a
+# small sidestep), walking around furniture (a detour) and
 # walking straight past furniture to a goal (a straight walk, then standing).
 _NOUN = r"[a-z]+"
 ACTION_TEMPLATES: tuple[tuple[str, str, str], ...] = (
@@ -64,7 +65,7 @@ ACTION_TEMPLATES: tuple[tuple[str, str, str], ...] = (
     ("compound", rf"a person picks up the {_NOUN} and carries it past the {_NOUN} to another person",
      "carry_to_person"),
     ("hhi", r"two people walk up to each other and shake hands", "shake_hands"),
-    ("hhi", r"a person walks up and pushes the other, who steps back", "pushed_step_back"),
+    ("hhi", r"a person beckons and the other walks over to them", "beckoned_walk_over"),
     ("hhi", r"a person approaches and the other waves at them", "wave"),
     ("hhi", r"a person pushes the other, who gets out of the way", "pushed_get_away"),
     ("hhi", r"two people walk past each other", "walk_past_person"),
