@@ -48,6 +48,8 @@ _SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMO
 _REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol", flag_values=FLAGS)
 _DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps (official 100)", flag_values=FLAGS)
 _ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
+_SPACING = flags.DEFINE_enum("spacing", "uniform", ["uniform", "quadratic"],
+                             "DDIM steps: uniform (official) or quadratic (denser at small t)", flag_values=FLAGS)
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)", flag_values=FLAGS)
 _SEED = flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
 _CHUNK = flags.DEFINE_integer("chunk", 32, "(window, sample) pairs per denoiser call", flag_values=FLAGS)
@@ -84,7 +86,7 @@ def _evaluate() -> int:
   t0 = time.perf_counter()
   settings = report.Settings(split=_SPLIT.value, num_sequences=_SEQS.value, windows=_WINDOWS.value, num_samples=_SAMPLES.value,
                              repetitions=_REPS.value, num_steps=_DDIM.value, eta=_ETA.value,
-                             guidance=_GUIDANCE.value, seed=_SEED.value, chunk=_CHUNK.value)
+                             spacing=_SPACING.value, guidance=_GUIDANCE.value, seed=_SEED.value, chunk=_CHUNK.value)
   workdir = os.path.abspath(_WORKDIR.value)
   evaluator_dir = _EVALUATOR_DIR.value or os.path.join(os.path.dirname(workdir), "evaluators")
   result = report.evaluate_runs(workdir, list(_BASELINES.value), settings, tasks=list(_TASKS.value) or None,

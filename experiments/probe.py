@@ -25,6 +25,8 @@ _SPLIT = flags.DEFINE_enum("split", "probe", ["probe", "train", "test"],
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "samples per probe condition")
 _DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps")
 _ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta")
+_SPACING = flags.DEFINE_enum("spacing", "uniform", ["uniform", "quadratic"],
+                             "DDIM steps: uniform (official) or quadratic (denser at small t)")
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)")
 _WINDOWS = flags.DEFINE_integer("num_windows", 8, "test windows (official start) per task for the teacher-forced "
                                 "curve and the noise sensitivity")
@@ -69,7 +71,7 @@ def probe_run(workdir: str, key) -> dict:
            "probe": generative.probe_coverage(gen, task, num_conditions=_CONDS.value, num_samples=_SAMPLES.value,
                                               num_steps=_DDIM.value, key=jax.random.fold_in(k, 2),
                                               guidance_weight=_GUIDANCE.value, eta=_ETA.value,
-                                              split=_SPLIT.value)}
+                                              split=_SPLIT.value, spacing=_SPACING.value)}
     row["wall_s"] = time.perf_counter() - t0
     out["tasks"][task] = row
     print(f"{os.path.basename(workdir)} {task}: modes {np.round(row['probe']['fractions'], 2).tolist()} "
@@ -100,7 +102,7 @@ def markdown(results: list[dict]) -> str:
       p = row["probe"]
       lines.append(f"noise sensitivity (cm): " + ", ".join(f"t={t}: {v:.2f}" for t, v in ns.items()) + "  ")
       lines.append(f"probe modes {p['modes']} (data {p['probs']}; {p['split']} split, {p['num_conditions']} "
-                   f"conditions): fractions "
+                   f"conditions; DDIM {_DDIM.value} steps, {_SPACING.value}, eta {_ETA.value}): fractions "
                    f"{[round(f, 2) for f in p['fractions']]}, min over conditions {p['min_fraction']:.2f}; "
                    f"nearest mode {p['nearest_mode_cm']:.1f} cm; diversity {p['sample_diversity_cm']:.1f} cm "
                    f"(data {p['data_diversity_cm']:.1f} cm)\n")
@@ -123,6 +125,7 @@ def main(argv):
   with open(os.path.join(out, "probe.json"), "w") as f:
     json.dump({"runs": results, "settings": {"num_conditions": _CONDS.value, "num_samples": _SAMPLES.value,
                                              "num_steps": _DDIM.value, "eta": _ETA.value, "split": _SPLIT.value,
+                                             "spacing": _SPACING.value,
                                              "guidance": _GUIDANCE.value, "num_windows": _WINDOWS.value,
                                              "seed": _SEED.value},
                "wall_s": time.perf_counter() - t0}, f, indent=2)

@@ -11,7 +11,7 @@ run's datasets (its config.data.tasks). Per item and sample k it writes, under -
                    with --formats=...,mp4 (needs ffmpeg)
   <name>_s<k>.glb  the skeleton at 8 frames and the entities (trimesh glTF)
 
-Options: --num_samples --num_steps --eta --guidance=none|w --seed --step --no_ema
+Options: --num_samples --num_steps --eta --spacing=uniform|quadratic --guidance=none|w --seed --step --no_ema
 --formats=npz,gif,glb[,mp4] --out (default <workdir>/samples).
 
 Examples:
@@ -47,6 +47,8 @@ flags.DEFINE_string("data_root", None, "dataset items: override the run's data.r
 flags.DEFINE_integer("num_samples", 1, "samples per item", flag_values=FLAGS)
 flags.DEFINE_integer("num_steps", 100, "DDIM steps", flag_values=FLAGS)
 flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
+flags.DEFINE_enum("spacing", "uniform", ["uniform", "quadratic"],
+                  "DDIM steps: uniform (official) or quadratic (denser at small t)", flag_values=FLAGS)
 flags.DEFINE_string("guidance", "none", "classifier-free guidance weight w, or none", flag_values=FLAGS)
 flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
 flags.DEFINE_string("out", None, "output directory (default <workdir>/samples)", flag_values=FLAGS)
@@ -155,8 +157,8 @@ def _fit_point_limits(gen, samples) -> None:
 
 def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None = None, dataset: str | None = None,
         indices=(0,), data_root: str | None = None, num_samples: int = 1, num_steps: int = 100, eta: float = 0.0,
-        guidance: float | None = None, seed: int = 0, out: str | None = None, step: int | None = None,
-        ema: bool = True, formats=("npz", "gif", "glb"), verbose: bool = True) -> list[str]:
+        guidance: float | None = None, spacing: str = "uniform", seed: int = 0, out: str | None = None,
+        step: int | None = None, ema: bool = True, formats=("npz", "gif", "glb"), verbose: bool = True) -> list[str]:
   """Samples every item and writes the outputs; returns the paths written."""
   import jax
   import numpy as np
@@ -190,7 +192,7 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
     print(f"loaded step {gen.step} ({'EMA' if ema else 'raw'} weights) from {workdir}; {len(items)} item(s), "
           f"T = {T}, {num_samples} sample(s) each, {num_steps} DDIM steps ({time.time() - t0:.1f}s)", flush=True)
   grid_joints = gen.sample(batch, jax.random.PRNGKey(int(seed)), num_samples=num_samples, num_steps=num_steps,
-                           eta=eta, guidance_weight=guidance)
+                           eta=eta, guidance_weight=guidance, spacing=spacing)
   world = gen.to_world(grid_joints, batch)
   truth = gen.to_world(np.asarray(batch["joints"])[:, None], batch)[:, 0]
   os.makedirs(out, exist_ok=True)
@@ -207,6 +209,7 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
         arrays = dict(joints=joints, joints_grid=grid_joints[b, k].astype(np.float32), text=np.array(text),
                       task=np.array(it.sample.task), source=np.array(it.source), step=np.int64(gen.step),
                       ema=np.bool_(ema), num_steps=np.int64(num_steps), eta=np.float32(eta),
+                      spacing=np.array(spacing),
                       guidance=np.float32(np.nan if guidance is None else guidance), seed=np.int64(seed),
                       sample_index=np.int64(k), start_frame=np.int64(start), fps=np.int64(30),
                       origin=np.asarray(batch["origin"][b], np.float32), workdir=np.array(os.path.abspath(workdir)))
@@ -243,8 +246,8 @@ def main(argv=None) -> int:
     guidance = parse_guidance(FLAGS.guidance)
     run(FLAGS.workdir, scenes=FLAGS.scene, split=FLAGS.split, task=FLAGS.task, dataset=FLAGS.dataset,
         indices=FLAGS.indices, data_root=FLAGS.data_root, num_samples=FLAGS.num_samples,
-        num_steps=FLAGS.num_steps, eta=FLAGS.eta, guidance=guidance, seed=FLAGS.seed, out=FLAGS.out,
-        step=FLAGS.step, ema=not FLAGS.no_ema, formats=FLAGS.formats, verbose=not FLAGS.quiet)
+        num_steps=FLAGS.num_steps, eta=FLAGS.eta, guidance=guidance, spacing=FLAGS.spacing, seed=FLAGS.seed,
+        out=FLAGS.out, step=FLAGS.step, ema=not FLAGS.no_ema, formats=FLAGS.formats, verbose=not FLAGS.quiet)
   except (ValueError, FileNotFoundError, RuntimeError) as e:
     msg = _cli.flag_error(e, _FLAG_ALIASES) or _cli.flag_error(e, list(FLAGS))
     if msg is None:

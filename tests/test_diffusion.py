@@ -196,6 +196,54 @@ def test_ddim_timesteps_official_spacing():
       D.ddim_timesteps(1000, bad)
 
 
+def test_ddim_timesteps_quadratic_spacing():
+  t, t_prev = D.ddim_timesteps(1000, 10, "quadratic")
+  # 1 + round((i / 9)^2 * 998)
+  np.testing.assert_array_equal(t, [1, 13, 50, 112, 198, 309, 445, 605, 790, 999])
+  np.testing.assert_array_equal(t_prev, [0, 1, 13, 50, 112, 198, 309, 445, 605, 790])
+  for n, s in ((1000, 2), (1000, 100), (1000, 500), (1000, 999), (50, 7), (10, 9)):
+    t, t_prev = D.ddim_timesteps(n, s, "quadratic")
+    assert len(t) == s and t[0] == 1 and t[-1] == n - 1 and t_prev[0] == 0
+    assert np.all(np.diff(t) >= 1), (n, s, t)  # distinct, ascending
+    np.testing.assert_array_equal(t_prev[1:], t[:-1])
+    if s >= 3:  # denser at small t
+      assert t[1] - t[0] <= t[-1] - t[-2]
+  np.testing.assert_array_equal(D.ddim_timesteps(1000, 999, "quadratic")[0], np.arange(1, 1000))
+  np.testing.assert_array_equal(D.ddim_timesteps(1000, 1, "quadratic")[0], [1])
+  with pytest.raises(ValueError, match="spacing.*'cubic'"):
+    D.ddim_timesteps(1000, 10, "cubic")
+
+
+def test_ddim_sample_visits_the_quadratic_steps(cosine):
+  """The eps oracle keeps x_t on the forward marginals at every visited t: the trajectory
+  shows that ddim_sample(spacing="quadratic") visits ddim_timesteps(..., "quadratic")."""
+  x0 = jax.random.normal(jax.random.key(0), (2, 5))
+  x_T = jax.random.normal(jax.random.key(1), (2, 5))
+  abar = cosine.alphas_cumprod
+  ts = D.ddim_timesteps(1000, 10, "quadratic")[0][::-1]
+  eps = (x_T - jnp.sqrt(abar[ts[0]]) * x0) / jnp.sqrt(1 - abar[ts[0]])
+
+  def oracle(x_t, t, keep):
+    return (x_t - jnp.sqrt(1 - abar[t])[:, None] * eps) / jnp.sqrt(abar[t])[:, None]
+
+  out, traj = D.ddim_sample(oracle, cosine, (2, 5), jax.random.key(2), num_steps=10, x_T=x_T,
+                            return_trajectory=True, spacing="quadratic")
+  # at t = 999, abar = 2.4e-9: the oracle's x0 = (x_t - sqrt(1 - abar) eps) / sqrt(abar) turns
+  # float32 rounding of x_t (eps32 |x_T|) into an error eps32 |x_T| / sqrt(abar_999) (about
+  # 1e-3 here) that the later steps carry; 8x that is the bound
+  tol = 8 * np.finfo(np.float32).eps * float(jnp.abs(x_T).max()) / float(jnp.sqrt(abar[999]))
+  np.testing.assert_allclose(out, x0, atol=tol)
+  expected = (np.sqrt(np.asarray(abar)[ts])[:, None, None] * np.asarray(x0)
+              + np.sqrt(1 - np.asarray(abar)[ts])[:, None, None] * np.asarray(eps))
+  np.testing.assert_allclose(traj, expected, atol=tol)
+  # the uniform (official) steps start at 901, not 999: another trajectory from the same x_T
+  _, traj_u = D.ddim_sample(oracle, cosine, (2, 5), jax.random.key(2), num_steps=10, x_T=x_T,
+                            return_trajectory=True)
+  assert np.abs(np.asarray(traj_u)[1:] - expected[1:]).max() > 10 * tol
+  with pytest.raises(ValueError, match="spacing"):
+    D.ddim_sample(oracle, cosine, (2, 5), jax.random.key(2), num_steps=10, spacing="linear")
+
+
 @pytest.mark.parametrize("eta", [0.0, 0.5, 1.0])
 def test_ddim_with_constant_oracle_returns_x0_exactly(cosine, eta):
   x0 = jax.random.normal(jax.random.key(0), (2, 3, 4))

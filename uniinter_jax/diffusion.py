@@ -401,12 +401,24 @@ def guided_x0(denoise_fn: DenoiseFn, x_t: jax.Array, t: jax.Array, guidance_weig
 
 
 # ============================================================================ DDIM
-def ddim_timesteps(num_train_steps: int, num_sample_steps: int) -> tuple[np.ndarray, np.ndarray]:
-  """DDIM step pairs (t_i, t_prev_i), i = 0 .. S - 1, in ascending order, as the official.
+SPACINGS = ("uniform", "quadratic")
 
-  t_i = 1 + i * (N // S) and t_prev = (0, t_0, ..., t_{S-2}). For S dividing N this is the
+
+def ddim_timesteps(num_train_steps: int, num_sample_steps: int,
+                   spacing: str = "uniform") -> tuple[np.ndarray, np.ndarray]:
+  """DDIM step pairs (t_i, t_prev_i), i = 0 .. S - 1, in ascending order.
+
+  spacing "uniform" (the official): t_i = 1 + i * (N // S). For S dividing N this is the
   official `range(0, N, N // S) + 1`; otherwise it is the first S entries of it (what the
-  official loop actually visits).
+  official loop actually visits). With 10 of 1,000 steps it visits t = 901, 801, ..., 101, 1:
+  the last update jumps from 101 to 1.
+
+  spacing "quadratic" (Song et al. 2021, "Denoising Diffusion Implicit Models", the
+  quadratic sub-sequence of their CIFAR10 runs): t_i = 1 + round((i / (S - 1))^2 (N - 2)),
+  raised where needed to t_{i-1} + 1 so that the steps are distinct; t runs from 1 to N - 1,
+  denser at small t, where the last decisions are made (10 of 1,000: 1, 13, 50, ..., 791, 999).
+
+  t_prev = (0, t_0, ..., t_{S-2}) for both.
 
   Returns:
     (t int32[S], t_prev int32[S]) numpy arrays.
@@ -415,8 +427,16 @@ def ddim_timesteps(num_train_steps: int, num_sample_steps: int) -> tuple[np.ndar
   if int(num_sample_steps) != num_sample_steps or not 1 <= num_sample_steps <= num_train_steps - 1:
     raise ValueError(f"ddim_timesteps: num_steps must be an int in [1, {num_train_steps - 1}], "
                      f"got {num_sample_steps!r}")
-  stride = num_train_steps // num_sample_steps
-  t = (np.arange(num_sample_steps) * stride + 1).astype(np.int32)
+  if spacing not in SPACINGS:
+    raise ValueError(f"ddim_timesteps: spacing must be one of {SPACINGS}, got {spacing!r}")
+  n, s = int(num_train_steps), int(num_sample_steps)
+  if spacing == "uniform":
+    t = np.arange(s) * (n // s) + 1
+  else:
+    t = 1 + np.round((np.arange(s) / max(s - 1, 1)) ** 2 * (n - 2)).astype(np.int64)
+    for i in range(1, s):
+      t[i] = max(t[i], t[i - 1] + 1)
+  t = t.astype(np.int32)
   t_prev = np.concatenate([[0], t[:-1]]).astype(np.int32)
   return t, t_prev
 
@@ -453,7 +473,7 @@ def ddim_step(schedule: Schedule, x_t: jax.Array, t: jax.Array, t_prev: jax.Arra
 
 def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...], key: jax.Array, *,
                 num_steps: int = 100, eta=0.0, guidance_weight=None, x_T: jax.Array | None = None,
-                return_trajectory: bool = False):
+                return_trajectory: bool = False, spacing: str = "uniform"):
   """DDIM sampling with an x0-predicting denoiser, as one `lax.scan` (one jit compiles it all).
 
   Starting from x_T ~ N(0, I) (drawn from `key` unless given), for t = t_{S-1}, ..., t_0 = 1:
@@ -470,6 +490,7 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     guidance_weight: None (no guidance) or w; see `guided_x0`.
     x_T: optional f32[*shape] starting noise (then `key` only feeds the eta noise).
     return_trajectory: also return the x_t fed to the network at each step.
+    spacing: which S of the N steps, "uniform" (official) or "quadratic"; see `ddim_timesteps`.
   Returns:
     x0_hat f32[*shape] (diffusion space), or (x0_hat, f32[S, *shape] trajectory, descending t)
     when return_trajectory.
@@ -479,7 +500,7 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     raise ValueError(f"ddim_sample: shape must start with a batch size >= 1, got {shape}")
   if isinstance(eta, (int, float)) and eta < 0:
     raise ValueError(f"ddim_sample: eta must be >= 0, got {eta}")
-  ts, ts_prev = ddim_timesteps(schedule.num_steps, num_steps)
+  ts, ts_prev = ddim_timesteps(schedule.num_steps, num_steps, spacing)
   key_init, key_steps = jax.random.split(key)
   if x_T is None:
     x_T = jax.random.normal(key_init, shape, jnp.float32)

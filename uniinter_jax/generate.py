@@ -132,8 +132,8 @@ class Generator:
       return (n, m.num_frames, m.num_joints, *m.grid_shape)
     return (n, m.num_frames, m.num_joints, 3)
 
-  def _sampler(self, num_steps: int, eta: float, guidance_weight):
-    key = (int(num_steps), float(eta), None if guidance_weight is None else float(guidance_weight))
+  def _sampler(self, num_steps: int, eta: float, guidance_weight, spacing: str = "uniform"):
+    key = (int(num_steps), float(eta), None if guidance_weight is None else float(guidance_weight), str(spacing))
     if key in self._samplers:
       return self._samplers[key]
     setup, model, grid = self.setup, self.model, self.grid
@@ -144,7 +144,7 @@ class Generator:
       uiv = pipeline.sample_uiv(grid, arrays)[None]
       fn = make_denoise_fn(model, variables, uiv, text[None], target_scale=setup.target_scale)
       x0 = diffusion.ddim_sample(fn, setup.schedule, self._x_shape(1), rng, num_steps=key[0], eta=key[1],
-                                 guidance_weight=key[2])
+                                 guidance_weight=key[2], spacing=key[3])
       if setup.model.representation == "heatmap":
         joints = heatmap.decode(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
       else:
@@ -168,7 +168,7 @@ class Generator:
     return size
 
   def sample(self, batch: dict, key: jax.Array, *, num_samples: int = 1, num_steps: int = 100, eta: float = 0.0,
-             guidance_weight: float | None = None) -> np.ndarray:
+             guidance_weight: float | None = None, spacing: str = "uniform") -> np.ndarray:
     """Draws `num_samples` motions per condition.
 
     Args:
@@ -180,6 +180,8 @@ class Generator:
       eta: DDIM eta >= 0.
       guidance_weight: None or w (classifier-free guidance; the run must have trained
         with condition dropout for it to mean anything).
+      spacing: which DDIM steps, "uniform" (official) or "quadratic"
+        (`diffusion.ddim_timesteps`).
     Returns:
       joints f32[B, S, T, 22, 3], grid frame (see the module docstring).
     """
@@ -188,11 +190,14 @@ class Generator:
     if float(eta) < 0:
       raise ValueError(f"eta: expected >= 0, got {eta}")
     _check_guidance(guidance_weight)
+    if spacing not in diffusion.SPACINGS:
+      raise ValueError(f"spacing: expected one of {diffusion.SPACINGS}, got {spacing!r}")
+    diffusion.ddim_timesteps(self.setup.schedule.num_steps, num_steps, spacing)  # num_steps' range, named
     if "text_features" not in batch:
       raise ValueError("batch: missing 'text_features'; build it with Generator.prepare")
     b = int(batch["joints"].shape[0])
     s = int(num_samples)
-    fn = self._sampler(num_steps, eta, guidance_weight)
+    fn = self._sampler(num_steps, eta, guidance_weight, spacing)
     cond = ("human_points", "human_mask", "object_points", "object_mask", "scene_points", "scene_mask",
             "dyn_scene_points", "dyn_scene_mask")
     pairs = [(i, j) for i in range(b) for j in range(s)]

@@ -52,6 +52,9 @@ def test_sample_shapes_chunk_invariance_and_frames(runs):
   assert not np.allclose(a[:, 0], a[:, 1])  # two samples of one condition differ
   b = Generator(g.config, g.variables, chunk=4).sample(batch, key, num_samples=2, num_steps=2)
   np.testing.assert_allclose(a, b, atol=1e-4)  # pair (b, s) draws from its own key
+  # spacing reaches the sampler: 2 quadratic steps visit t = 999, 1 instead of 501, 1
+  q = g.sample(batch, key, num_samples=2, num_steps=2, spacing="quadratic")
+  assert q.shape == a.shape and np.all(np.isfinite(q)) and not np.allclose(q, a, atol=1e-3)
   # to_world inverts the pipeline's framing, yaw included.
   item = pipeline.prepare(samples[0], g.pipeline_config, np.random.default_rng(0), train=True)
   assert item["yaw"] != 0
@@ -60,6 +63,10 @@ def test_sample_shapes_chunk_invariance_and_frames(runs):
   np.testing.assert_allclose(world, samples[0].joints[item["start"]:item["start"] + T], atol=1e-5)
   with pytest.raises(ValueError, match="num_samples"):
     g.sample(batch, key, num_samples=0)
+  with pytest.raises(ValueError, match=r"spacing: expected one of \('uniform', 'quadratic'\), got 'cubic'"):
+    g.sample(batch, key, spacing="cubic")
+  with pytest.raises(ValueError, match=r"spacing: expected one of .*got 'cubic'"):
+    report.Settings(spacing="cubic")
   with pytest.raises(ValueError, match="starts"):
     g.prepare(samples, starts=[0])
   with pytest.raises(ValueError, match="start: expected a frame"):

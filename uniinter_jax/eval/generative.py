@@ -95,12 +95,14 @@ def _pairwise_cm(x: np.ndarray) -> float:
 
 
 def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int = 20, num_steps: int = 10,
-                   key: jax.Array, guidance_weight=None, eta: float = 0.0, split: str = "probe") -> dict:
+                   key: jax.Array, guidance_weight=None, eta: float = 0.0, split: str = "probe",
+                   spacing: str = "uniform") -> dict:
   """Samples `num_samples` motions for each of the first `num_conditions` probe conditions of
   `task` (window from frame 0, the probe's own subject) and scores them. `split`: "probe" (the
   probe split: conditions no training run has seen) or "train" / "test" (that split's own probe
   conditions, `synthetic.split_probe_conditions`: on "train", conditions the run has seen in
-  every mode; fewer than `num_conditions` when the split holds fewer).
+  every mode; fewer than `num_conditions` when the split holds fewer). `spacing`: the DDIM
+  steps, "uniform" (official) or "quadratic" (`diffusion.ddim_timesteps`).
 
   Returns {"modes": names, "probs": the data's probabilities, "fractions": mean over conditions
   of each mode's fraction, "min_fraction": the smallest fraction of any mode in any condition,
@@ -118,7 +120,7 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
   batch = pipeline.collate(items)
   batch["text_features"] = gen.text.get(batch["text"])
   samples = gen.to_world(gen.sample(batch, key, num_samples=num_samples, num_steps=num_steps,
-                                    guidance_weight=guidance_weight, eta=eta), batch)
+                                    guidance_weight=guidance_weight, eta=eta, spacing=spacing), batch)
   per = []
   for modes, x in zip(conds, samples):
     cov = probes.mode_coverage(task, x, modes)

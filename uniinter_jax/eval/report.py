@@ -23,6 +23,7 @@ from typing import Callable
 import jax
 import numpy as np
 
+from uniinter_jax import diffusion
 from uniinter_jax.data import pipeline
 from uniinter_jax.eval import protocols as P
 from uniinter_jax.generate import Generator
@@ -68,6 +69,7 @@ class Settings:
   repetitions: int = 3
   num_steps: int = 10
   eta: float = 0.0
+  spacing: str = "uniform"
   guidance: float | None = None
   seed: int = 0
   chunk: int = 32
@@ -78,6 +80,8 @@ class Settings:
         raise ValueError(f"{f}: expected >= 1, got {getattr(self, f)}")
     if int(self.num_sequences) < 0:
       raise ValueError(f"num_sequences: expected >= 0 (0 = all), got {self.num_sequences}")
+    if self.spacing not in diffusion.SPACINGS:
+      raise ValueError(f"spacing: expected one of {diffusion.SPACINGS}, got {self.spacing!r}")
     if self.windows not in WINDOW_MODES:
       raise ValueError(f"windows: expected one of {WINDOW_MODES}, got {self.windows!r}")
 
@@ -214,7 +218,7 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
     for g, run in zip(gens, runs):
       t0 = time.perf_counter()
       preds = g.sample(batch, jax.random.PRNGKey(settings.seed), num_samples=S, num_steps=settings.num_steps,
-                       eta=settings.eta, guidance_weight=settings.guidance)
+                       eta=settings.eta, guidance_weight=settings.guidance, spacing=settings.spacing)
       dt = time.perf_counter() - t0
       say(f"  {run['label']}: {n * S} samples in {dt:.1f} s")
       rows.append((run["label"], preds, dt))
@@ -249,7 +253,7 @@ def markdown(result: dict) -> str:
     lines.append(f"- run `{r['label']}`: {r['workdir']}, {'EMA' if r['ema'] else 'raw'} weights, "
                  f"{r['parameters']:,} parameters, text encoder {r['text_encoder']}")
   g = "none" if s["guidance"] is None else s["guidance"]
-  lines.append(f"- split `{s['split']}`, DDIM {s['num_steps']} steps, eta {s['eta']}, guidance {g}, seed {s['seed']}")
+  lines.append(f"- split `{s['split']}`, DDIM {s['num_steps']} steps ({s.get('spacing', 'uniform')}), eta {s['eta']}, guidance {g}, seed {s['seed']}")
   ev = result.get("evaluator")
   if ev:
     rep = ev.get("report", {})
