@@ -416,7 +416,7 @@ def ddim_timesteps(num_train_steps: int, num_sample_steps: int,
   spacing "quadratic" (Song et al. 2021, "Denoising Diffusion Implicit Models", the
   quadratic sub-sequence of their CIFAR10 runs): t_i = 1 + round((i / (S - 1))^2 (N - 2)),
   raised where needed to t_{i-1} + 1 so that the steps are distinct; t runs from 1 to N - 1,
-  denser at small t, where the last decisions are made (10 of 1,000: 1, 13, 50, ..., 791, 999).
+  denser at small t, where the last decisions are made (10 of 1,000: 1, 13, 50, ..., 790, 999).
 
   t_prev = (0, t_0, ..., t_{S-2}) for both.
 
