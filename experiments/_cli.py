@@ -19,6 +19,16 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs")
 CONFIG_NAMES = ("hoi", "hhi", "hsi", "unified")
 SCALES = ("tiny", "small", "paper")
 DEFAULT_SCALE = "paper"
+# `uniinter_jax.diffusion.SPACINGS`, restated so that --help needs no jax import
+# (tests/test_cli.py checks that the two agree)
+DDIM_SPACINGS = ("uniform", "quadratic")
+
+
+def define_spacing_flag(flag_values: flags.FlagValues = flags.FLAGS):
+  """The --spacing flag of the sampling CLIs (evaluate, probe, sample)."""
+  return flags.DEFINE_enum("spacing", DDIM_SPACINGS[0], list(DDIM_SPACINGS),
+                           "DDIM steps: uniform (official) or quadratic (denser at small t)",
+                           flag_values=flag_values)
 
 
 def one_line(text) -> str:

@@ -48,8 +48,7 @@ _SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMO
 _REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol", flag_values=FLAGS)
 _DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps (official 100)", flag_values=FLAGS)
 _ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
-_SPACING = flags.DEFINE_enum("spacing", "uniform", ["uniform", "quadratic"],
-                             "DDIM steps: uniform (official) or quadratic (denser at small t)", flag_values=FLAGS)
+_SPACING = _cli.define_spacing_flag(FLAGS)
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)", flag_values=FLAGS)
 _SEED = flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
 _CHUNK = flags.DEFINE_integer("chunk", 32, "(window, sample) pairs per denoiser call", flag_values=FLAGS)

@@ -16,6 +16,8 @@ import time
 
 from absl import app, flags
 
+from experiments import _cli
+
 _WORKDIRS = flags.DEFINE_list("workdir", None, "training runs to probe (comma-separated)", required=True)
 _OUT = flags.DEFINE_string("out", None, "output directory (default <first workdir>/eval)")
 _CONDS = flags.DEFINE_integer("num_conditions", 4, "probe conditions per task")
@@ -25,8 +27,7 @@ _SPLIT = flags.DEFINE_enum("split", "probe", ["probe", "train", "test"],
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "samples per probe condition")
 _DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps")
 _ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta")
-_SPACING = flags.DEFINE_enum("spacing", "uniform", ["uniform", "quadratic"],
-                             "DDIM steps: uniform (official) or quadratic (denser at small t)")
+_SPACING = _cli.define_spacing_flag()
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)")
 _WINDOWS = flags.DEFINE_integer("num_windows", 8, "test windows (official start) per task for the teacher-forced "
                                 "curve and the noise sensitivity")

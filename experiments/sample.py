@@ -47,8 +47,7 @@ flags.DEFINE_string("data_root", None, "dataset items: override the run's data.r
 flags.DEFINE_integer("num_samples", 1, "samples per item", flag_values=FLAGS)
 flags.DEFINE_integer("num_steps", 100, "DDIM steps", flag_values=FLAGS)
 flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
-flags.DEFINE_enum("spacing", "uniform", ["uniform", "quadratic"],
-                  "DDIM steps: uniform (official) or quadratic (denser at small t)", flag_values=FLAGS)
+_cli.define_spacing_flag(FLAGS)
 flags.DEFINE_string("guidance", "none", "classifier-free guidance weight w, or none", flag_values=FLAGS)
 flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
 flags.DEFINE_string("out", None, "output directory (default <workdir>/samples)", flag_values=FLAGS)

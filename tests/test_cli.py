@@ -73,6 +73,11 @@ def test_help_shows_examples(args):
   assert "Examples:" in out.stdout and f"python -m {args[0]}" in out.stdout.split("Examples:")[1]
 
 
+def test_spacing_flag_values_are_the_samplers():
+  from uniinter_jax import diffusion
+  assert _cli.DDIM_SPACINGS == diffusion.SPACINGS  # the --spacing of evaluate, probe and sample
+
+
 def test_config_names_resolve_beside_files():
   path, name = _cli.resolve_config("hoi")
   assert name == "hoi:paper" and path == os.path.join(_cli.CONFIG_DIR, "hoi.py") + ":paper"
