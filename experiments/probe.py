@@ -2,7 +2,8 @@
 
 For each run: the matched-filter SNR of its diffusion space along the chain; the
 teacher-forced reconstruction error against t (x_t = q_sample(ground truth, t), the decoded
-x0 prediction against the ground truth) on test windows; the noise sensitivity (how far
+x0 prediction against the ground truth, and whether that error is smooth in time or new in
+every frame: `eval.probes.temporal_jitter`) on test windows; the noise sensitivity (how far
 x0_hat moves when only the noise in x_t changes, `eval.probes.noise_sensitivity`) at
 t = 10, 100, 500; and on the synthetic multimodal probes (`data.synthetic.PROBES`) the
 fraction of samples in each mode, the distance to the nearest ground-truth mode and the
@@ -98,7 +99,10 @@ def markdown(results: list[dict]) -> str:
       lines.append(f"**{task}** teacher-forced error, voxels (cm):\n")
       lines.append("| t | " + " | ".join(str(t) for t in tf) + " |")
       lines.append("|---" * (len(tf) + 1) + "|")
-      lines.append("| error | " + " | ".join(f"{v['voxels']:.3f} ({v['cm']:.1f})" for v in tf.values()) + " |\n")
+      lines.append("| error | " + " | ".join(f"{v['voxels']:.3f} ({v['cm']:.1f})" for v in tf.values()) + " |")
+      lines.append("| acceleration / data's | " + " | ".join(f"{v['accel_ratio']:.2f}" for v in tf.values()) + " |")
+      lines.append("| error's frame-to-frame correlation | " + " | ".join(f"{v['error_lag1_corr']:.2f}"
+                                                                     for v in tf.values()) + " |\n")
       ns = row["noise_sensitivity_cm"]
       p = row["probe"]
       lines.append(f"noise sensitivity (cm): " + ", ".join(f"t={t}: {v:.2f}" for t, v in ns.items()) + "  ")

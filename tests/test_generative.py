@@ -197,6 +197,67 @@ def test_input_skip_config_validation():
     ModelConfig(input_skip="jointwise", input_skip_kernel=2)
 
 
+
+# ------------------------------------------------------------------ the temporal filter on the logits
+def test_temporal_filter_is_a_per_joint_filter_over_frames_with_replicated_edges():
+  from uniinter_jax.models.layers import temporal_filter
+  T, K = 5, 3
+  rng = np.random.default_rng(0)
+  x = rng.standard_normal((2, 2, 3, 2, T * K)).astype(np.float32)
+  taps = rng.standard_normal((3, K)).astype(np.float32)
+  got = np.asarray(temporal_filter(jnp.asarray(x), jnp.asarray(taps), T, K)).reshape(2, 2, 3, 2, T, K)
+  xf = x.reshape(2, 2, 3, 2, T, K)
+  for t in range(T):
+    for k in range(K):
+      want = sum(taps[l, k] * xf[..., min(max(t + l - 1, 0), T - 1), k] for l in range(3))
+      # float32: three products of |values| < 5, each rounded at 2^-24 relative: < 2e-6
+      np.testing.assert_allclose(got[..., t, k], want, rtol=0, atol=2e-6)
+  delta = np.zeros((3, K), np.float32)
+  delta[1] = 1.0
+  np.testing.assert_array_equal(np.asarray(temporal_filter(jnp.asarray(x), jnp.asarray(delta), T, K)), x)
+  with pytest.raises(ValueError, match="logits"):
+    temporal_filter(jnp.asarray(x), jnp.asarray(taps), T, K + 1)
+  with pytest.raises(ValueError, match="taps"):
+    temporal_filter(jnp.asarray(x), jnp.asarray(taps[:2]), T, K)
+
+
+def test_temporal_filter_gradients(x64):
+  from uniinter_jax.models.layers import temporal_filter
+  rng = np.random.default_rng(1)
+  x, taps = jnp.asarray(rng.standard_normal((1, 2, 2, 2, 4 * 2))), jnp.asarray(rng.standard_normal((3, 2)))
+  check_grads(lambda x, w: temporal_filter(x, w, 4, 2), (x, taps), order=2, modes=("rev",))
+
+
+def test_denoiser_temporal_kernel_starts_as_the_identity_and_filters_the_unet_logits():
+  cfg = dict(grid_shape=(8, 8, 8), num_frames=4, num_joints=2, widths=(8, 16), blocks_per_level=(1, 1),
+             bottleneck_blocks=1, attention_levels=(), bottleneck_attention=False, time_dim=16, text_dim=8,
+             cond_widths=(8, 8, 16), num_groups=4)
+  from uniinter_jax.models.layers import temporal_filter
+  x_t = jax.random.normal(jax.random.key(3), (1, 4, 2, 8, 8, 8))
+  t, uiv, text = jnp.array([30]), jnp.zeros((1, 4, 8, 8, 8, 3)), jnp.zeros((1, 8))
+  for skip in ("none", "jointwise"):
+    m3 = ModelConfig(**cfg, input_skip=skip, output_temporal_kernel=3)
+    params = init_params(m3, jax.random.key(0))["params"]
+    np.testing.assert_array_equal(params["temporal_taps"], np.array([[0.0, 0.0], [1.0, 1.0], [0.0, 0.0]]))
+    params = jax.tree_util.tree_map_with_path(  # a U-Net with logits of its own (its output conv starts at zero)
+        lambda path, a: a + 0.5 * jax.random.normal(jax.random.key(len(path)), a.shape)
+        if "out_conv" in jax.tree_util.keystr(path) else a, params)
+    rest = {k: v for k, v in params.items() if k != "temporal_taps"}
+    run = lambda m, p: Denoiser(m).apply({"params": p}, x_t, t, uiv, text, train=False, return_logits=True)  # noqa: E731
+    m0 = ModelConfig(**cfg, input_skip=skip)
+    np.testing.assert_array_equal(run(m3, params), run(m0, rest))
+    smooth = dict(params, temporal_taps=jnp.full((3, 2), 1.0 / 3.0))
+    got = run(m3, smooth)
+    assert float(jnp.max(jnp.abs(got - run(m0, rest)))) > 1e-3
+    if skip == "none":  # without the skip the output is the filtered U-Net logits
+      want = temporal_filter(fold_motion(run(m0, rest)), smooth["temporal_taps"], 4, 2)
+      np.testing.assert_allclose(fold_motion(got), want, atol=1e-5)
+  for bad in (1, 2, 5, True):
+    with pytest.raises(ValueError, match="output_temporal_kernel"):
+      ModelConfig(**cfg, output_temporal_kernel=bad)
+  with pytest.raises(ValueError, match="output_temporal_kernel"):
+    ModelConfig(**dict(cfg, num_frames=4), representation="regression", output_temporal_kernel=3)
+
 # ------------------------------------------------------------------ the joint's likelihood
 def test_likelihood_is_the_exact_log_likelihood_of_a_joint_at_each_voxel(x64):
   """Against the brute force: log N(x_t; a s h_v, b^2) for every voxel centre v, h_v rendered
@@ -487,3 +548,40 @@ def test_noise_sensitivity_separates_denoisers_that_read_x_t():
   with pytest.raises(ValueError, match="t:"):
     probes.noise_sensitivity(reads, x0, 0, jax.random.key(0), schedule)
 
+
+
+def test_temporal_jitter_tells_smooth_errors_from_per_frame_noise():
+  rng = np.random.default_rng(0)
+  b, T, k = 3, 24, 22
+  tt = np.linspace(0.0, 1.0, T)[None, :, None, None]
+  phase = lambda: rng.uniform(0, 1, (b, 1, k, 1))  # noqa: E731
+  gt = np.concatenate([np.sin(2 * tt + phase()), 0.3 * tt ** 2 + phase(), np.cos(tt + phase())], -1)
+  # a constant offset: the same acceleration as the data, and a constant (centred: zero) error
+  off = probes.temporal_jitter(gt + 0.05, gt)
+  np.testing.assert_allclose(off["accel_ratio"], 1.0, rtol=1e-9)
+  assert np.isnan(off["error_lag1_corr"])
+  # a slow drift: the error is correlated across frames, the acceleration barely changes
+  drift = probes.temporal_jitter(gt + 0.05 * np.sin(3 * tt), gt)
+  assert drift["error_lag1_corr"] > 0.9 and drift["accel_ratio"] < 1.1
+  # independent per-frame noise of 2 cm: the centred error's lag-1 correlation is -1 / (T - 1)
+  # = -0.04 in expectation, with a standard error of 1 / sqrt(B K 3 (T - 1)) = 0.015, so
+  # |corr| < 0.15 holds by over 7 standard errors; its acceleration, about sqrt(6) x 2 cm x 1.6
+  # (the mean norm of a 3-D unit normal) = 7.8 cm, is about 10x the data's (at most 0.78 cm here)
+  noisy = probes.temporal_jitter(gt + 0.02 * rng.standard_normal(gt.shape), gt)
+  assert abs(noisy["error_lag1_corr"]) < 0.15
+  assert noisy["accel_ratio"] > 5.0
+  # the mask: invalid frames count in no difference
+  bad = gt.copy()
+  bad[:, 5] += 1.0
+  mask = np.ones((b, T, k), bool)
+  mask[:, 5] = False
+  np.testing.assert_allclose(probes.temporal_jitter(bad, gt, mask)["accel_ratio"], 1.0, rtol=1e-9)
+  assert probes.temporal_jitter(bad, gt)["accel_ratio"] > 5.0
+  with pytest.raises(ValueError, match="pred_joints"):
+    probes.temporal_jitter(gt[:, :2], gt[:, :2])
+  with pytest.raises(ValueError, match="gt_joints"):
+    probes.temporal_jitter(gt, gt[:1])
+  with pytest.raises(ValueError, match="mask"):
+    probes.temporal_jitter(gt, gt, mask[:, :3])
+  with pytest.raises(ValueError, match="zero acceleration"):
+    probes.temporal_jitter(gt, np.zeros_like(gt))

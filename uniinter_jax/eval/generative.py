@@ -61,7 +61,8 @@ def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
   For each t: x_t = q_sample(x0, t, eps) from the batch's ground truth, decoded x0_hat
   against the ground-truth joints, over the valid (in-grid) joints.
   Returns {t: {"voxels": mean error in voxel units (the grid's anisotropic voxels),
-  "cm": mean error in cm}}.
+  "cm": mean error in cm, "accel_ratio" and "error_lag1_corr": `probes.temporal_jitter` of the
+  prediction (is its error smooth in time, or new in every frame?)}}.
   """
   predict = predictor(gen, batch)
   joints = jnp.asarray(batch["joints"], jnp.float32)
@@ -74,7 +75,9 @@ def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
     pred = predict(x_t, tb)
     dv = np.linalg.norm(np.asarray(gen.grid.world_to_voxel(pred) - gen.grid.world_to_voxel(joints)), axis=-1)
     dm = np.linalg.norm(np.asarray(pred - joints), axis=-1)
-    out[int(t)] = {"voxels": float(dv[mask].mean()), "cm": float(dm[mask].mean() * 100.0)}
+    jit = probes.temporal_jitter(pred, joints, mask)
+    out[int(t)] = {"voxels": float(dv[mask].mean()), "cm": float(dm[mask].mean() * 100.0),
+                   "accel_ratio": jit["accel_ratio"], "error_lag1_corr": jit["error_lag1_corr"]}
   return out
 
 

@@ -1,5 +1,6 @@
-"""Generative checks: which mode a motion is in (the synthetic probes), mode coverage, and
-how much the denoiser's x0 prediction depends on x_t (noise sensitivity).
+"""Generative checks: which mode a motion is in (the synthetic probes), mode coverage, how
+much the denoiser's x0 prediction depends on x_t (noise sensitivity), and whether its error
+is smooth or frame-to-frame noise (temporal jitter).
 
 Mode rules (world metres, y up; `joints` f32[T, 22, 3] of the window that starts at the
 probe's first frame, `sample` the probe condition, `data.synthetic.PROBES` names the modes):
@@ -160,3 +161,46 @@ def reconstruction_error(predict_joints: Callable[[jax.Array, jax.Array], jax.Ar
   tb = jnp.full((b,), int(t), jnp.int32)
   pred = predict_joints(diffusion.q_sample(schedule, x0, tb, jax.random.normal(key, x0.shape)), tb)
   return jnp.linalg.norm(pred - joints, axis=-1)
+
+
+def temporal_jitter(pred_joints, gt_joints, mask=None) -> dict:
+  """Is a prediction's error smooth in time, or independent from frame to frame?
+
+  Args:
+    pred_joints, gt_joints: f[B, T, K, 3] (T >= 3), the same units (e.g. metres).
+    mask: optional bool[B, T, K], the joints to count (e.g. in-grid ones). A second
+      difference counts when its three frames are valid, a frame pair when both are.
+  Returns:
+    {"accel": mean ||j[t+1] - 2 j[t] + j[t-1]|| of the prediction, "gt_accel": the same of the
+     ground truth, "accel_ratio": accel / gt_accel (1 for an error that is constant in time;
+     for independent per-frame errors of size e it grows like e / gt_accel),
+     "error_lag1_corr": the correlation of the error e = pred - gt (centred over time per
+     sequence, joint and axis) between consecutive frames: about 1 for a slowly varying error,
+     about 0 for independent per-frame errors, nan when the error is constant in time: when
+     the centred error's RMS is below 1e-6 of the ground truth's, the scale of float32 rounding}.
+  """
+  p = np.asarray(pred_joints, np.float64)
+  g = np.asarray(gt_joints, np.float64)
+  if p.ndim != 4 or p.shape[-1] != 3 or p.shape[1] < 3:
+    raise ValueError(f"pred_joints: expected [B, T >= 3, K, 3], got shape {p.shape}")
+  if g.shape != p.shape:
+    raise ValueError(f"gt_joints: expected the shape of pred_joints {p.shape}, got {g.shape}")
+  m = np.ones(p.shape[:3], bool) if mask is None else np.asarray(mask, bool)
+  if m.shape != p.shape[:3]:
+    raise ValueError(f"mask: expected shape {p.shape[:3]} (B, T, K), got {m.shape}")
+  m3 = m[:, 2:] & m[:, 1:-1] & m[:, :-2]
+  if not m3.any():
+    raise ValueError("mask: no joint is valid in three consecutive frames")
+  acc = lambda x: np.linalg.norm(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2], axis=-1)[m3].mean()
+  accel, gt_accel = float(acc(p)), float(acc(g))
+  if gt_accel == 0.0:
+    raise ValueError("gt_joints: the ground truth has zero acceleration everywhere, so accel_ratio is undefined")
+  e = np.where(m[..., None], p - g, 0.0)
+  n = np.maximum(m.sum(axis=1, keepdims=True), 1)[..., None]
+  e = np.where(m[..., None], e - e.sum(axis=1, keepdims=True) / n, 0.0)
+  pair = (m[:, 1:] & m[:, :-1])[..., None]
+  a, b = np.where(pair, e[:, 1:], 0.0), np.where(pair, e[:, :-1], 0.0)
+  flat = np.sqrt((e * e).sum()) <= 1e-6 * np.sqrt((np.where(m[..., None], g, 0.0) ** 2).sum())  # same counts
+  den = np.sqrt((a * a).sum() * (b * b).sum())
+  corr = float("nan") if flat or den == 0 else float((a * b).sum() / den)
+  return {"accel": accel, "gt_accel": gt_accel, "accel_ratio": accel / gt_accel, "error_lag1_corr": corr}

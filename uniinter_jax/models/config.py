@@ -107,6 +107,13 @@ class ModelConfig:
       a voxel centre under a uniform prior, tempered at high SNR) to the U-Net's logits, where
       the joint-wise skip's gate is closed; heatmap representation only. An ablation, off
       everywhere: measured worse at the tiny scale (docs/results.md, "Generation").
+    output_temporal_kernel: 0 (official: none) or an odd tap length >= 3 of a filter over
+      frames on the U-Net's logits (`models.layers.temporal_filter`, one tap vector per joint,
+      started at the identity, edge frames replicated), before the joint-wise skip. The
+      U-Net folds frames into channels, and its x0 errors at t = 20-100 are independent from
+      frame to frame (docs/results.md, eighth round): this gives it a direct way to pool
+      neighbouring frames. An ablation, off everywhere: in a 1,200-step tiny run it changed
+      that error by 0.3x at most, and its side taps stayed near 0 (docs/deviations.md).
     likelihood_schedule, likelihood_num_steps, likelihood_scale, likelihood_sigma: the
       diffusion that the likelihood assumes (schedule kind, N, the effective target scale of
       `diffusion.target_scale_for`, the heatmap sigma in voxels). `train.model_config` fills
@@ -139,6 +146,7 @@ class ModelConfig:
   input_skip_kernel: int = 3
   input_skip_blend: str = "logits"
   input_skip_likelihood: bool = False
+  output_temporal_kernel: int = 0
   likelihood_schedule: str = "cosine"
   likelihood_num_steps: int = 1000
   likelihood_scale: float = 1.0
@@ -273,6 +281,13 @@ class ModelConfig:
     if self.input_skip_likelihood and self.representation != "heatmap":
       fail("input_skip_likelihood", "False with representation='regression' (it adds heatmap logits)",
            self.input_skip_likelihood)
+    k = self.output_temporal_kernel
+    if not isinstance(k, int) or isinstance(k, bool) or not (k == 0 or (k >= 3 and k % 2 == 1)):
+      fail("output_temporal_kernel", "0 (off) or an odd int >= 3", k)
+    if k and self.representation != "heatmap":
+      fail("output_temporal_kernel", "0 with representation='regression' (it filters heatmap logits)", k)
+    if k > self.num_frames:
+      fail("output_temporal_kernel", f"at most num_frames = {self.num_frames}", k)
     if self.likelihood_num_steps < 2:
       fail("likelihood_num_steps", "an int >= 2", self.likelihood_num_steps)
     if not (self.likelihood_scale > 0 and self.likelihood_sigma > 0):
