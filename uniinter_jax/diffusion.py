@@ -404,6 +404,12 @@ def guided_x0(denoise_fn: DenoiseFn, x_t: jax.Array, t: jax.Array, guidance_weig
 SPACINGS = ("uniform", "quadratic")
 
 
+def check_spacing(spacing) -> None:
+  """Raises ValueError naming `spacing` unless it is one of `SPACINGS`."""
+  if spacing not in SPACINGS:
+    raise ValueError(f"spacing: expected one of {SPACINGS}, got {spacing!r}")
+
+
 def ddim_timesteps(num_train_steps: int, num_sample_steps: int,
                    spacing: str = "uniform") -> tuple[np.ndarray, np.ndarray]:
   """DDIM step pairs (t_i, t_prev_i), i = 0 .. S - 1, in ascending order.

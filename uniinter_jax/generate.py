@@ -190,8 +190,7 @@ class Generator:
     if float(eta) < 0:
       raise ValueError(f"eta: expected >= 0, got {eta}")
     _check_guidance(guidance_weight)
-    if spacing not in diffusion.SPACINGS:
-      raise ValueError(f"spacing: expected one of {diffusion.SPACINGS}, got {spacing!r}")
+    diffusion.check_spacing(spacing)
     diffusion.ddim_timesteps(self.setup.schedule.num_steps, num_steps, spacing)  # num_steps' range, named
     if "text_features" not in batch:
       raise ValueError("batch: missing 'text_features'; build it with Generator.prepare")

@@ -200,7 +200,8 @@ def temporal_jitter(pred_joints, gt_joints, mask=None) -> dict:
   e = np.where(m[..., None], e - e.sum(axis=1, keepdims=True) / n, 0.0)
   pair = (m[:, 1:] & m[:, :-1])[..., None]
   a, b = np.where(pair, e[:, 1:], 0.0), np.where(pair, e[:, :-1], 0.0)
-  flat = np.sqrt((e * e).sum()) <= 1e-6 * np.sqrt((np.where(m[..., None], g, 0.0) ** 2).sum())  # same counts
+  # both sums run over the valid entries, so this compares the two RMSs
+  flat = np.sqrt((e * e).sum()) <= 1e-6 * np.sqrt((np.where(m[..., None], g, 0.0) ** 2).sum())
   den = np.sqrt((a * a).sum() * (b * b).sum())
   corr = float("nan") if flat or den == 0 else float((a * b).sum() / den)
   return {"accel": accel, "gt_accel": gt_accel, "accel_ratio": accel / gt_accel, "error_lag1_corr": corr}

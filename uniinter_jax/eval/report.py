@@ -80,8 +80,7 @@ class Settings:
         raise ValueError(f"{f}: expected >= 1, got {getattr(self, f)}")
     if int(self.num_sequences) < 0:
       raise ValueError(f"num_sequences: expected >= 0 (0 = all), got {self.num_sequences}")
-    if self.spacing not in diffusion.SPACINGS:
-      raise ValueError(f"spacing: expected one of {diffusion.SPACINGS}, got {self.spacing!r}")
+    diffusion.check_spacing(self.spacing)
     if self.windows not in WINDOW_MODES:
       raise ValueError(f"windows: expected one of {WINDOW_MODES}, got {self.windows!r}")
 

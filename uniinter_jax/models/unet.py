@@ -261,10 +261,12 @@ def init_params(config: ModelConfig, key: jax.Array) -> dict:
       leaves.append(_identity_taps(leaf.shape))
     elif names[-1] == "scale":  # GroupNorm
       leaves.append(jnp.ones(leaf.shape, leaf.dtype))
-    elif names[:-1] not in fan_in:  # GroupNorm bias
-      leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
-    else:
+    elif names[:-1] in fan_in:  # a conv / linear kernel or bias
       leaves.append((chunk / math.sqrt(fan_in[names[:-1]])).astype(leaf.dtype))
+    elif names[-1] == "bias":  # GroupNorm bias
+      leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
+    else:  # a new kind of parameter needs its own rule here, not a silent zero
+      raise ValueError(f"init_params: no initialisation rule for parameter {'/'.join(names)} {leaf.shape}")
   variables = jax.tree_util.tree_unflatten(treedef, leaves)
   if skip is not None:
     # With the skip, the U-Net's output conv starts at zero (as guided diffusion's zero_module):
