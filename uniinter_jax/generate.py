@@ -52,6 +52,17 @@ def _check_guidance(guidance_weight) -> None:
     raise ValueError(f"guidance_weight: expected None or a finite number, got {guidance_weight!r}")
 
 
+def _frames(joints, batch: dict):
+  """(joints f64, origin f64[B, 3], yaw f64[B]) of `to_world` / `from_world`, shapes checked."""
+  joints = np.asarray(joints, np.float64)
+  origin = np.asarray(batch["origin"], np.float64)
+  yaw = np.asarray(batch["yaw"], np.float64)
+  b = origin.shape[0]
+  if joints.shape[0] != b or joints.shape[-1] != 3:
+    raise ValueError(f"joints: expected shape ({b}, ..., 3) for a batch of {b}, got {joints.shape}")
+  return joints, origin, yaw
+
+
 @dataclasses.dataclass
 class Generator:
   """A trained denoiser ready to sample. Build with `from_workdir` (or directly with
@@ -219,16 +230,20 @@ class Generator:
   def to_world(joints: np.ndarray, batch: dict) -> np.ndarray:
     """Grid-frame joints f32[B, ..., 3] -> each sample's world frame (adds the origin,
     undoes the yaw applied by the pipeline: p_world = (p_grid + origin) @ R(yaw))."""
-    joints = np.asarray(joints, np.float64)
-    origin = np.asarray(batch["origin"], np.float64)
-    yaw = np.asarray(batch["yaw"], np.float64)
-    b = origin.shape[0]
-    if joints.shape[0] != b or joints.shape[-1] != 3:
-      raise ValueError(f"joints: expected shape ({b}, ..., 3) for a batch of {b}, got {joints.shape}")
+    joints, origin, yaw = _frames(joints, batch)
     out = np.empty_like(joints)
-    for i in range(b):
-      R = pipeline.yaw_matrix(float(yaw[i]))
-      out[i] = (joints[i] + origin[i]) @ R
+    for i in range(len(origin)):
+      out[i] = (joints[i] + origin[i]) @ pipeline.yaw_matrix(float(yaw[i]))
+    return out.astype(np.float32)
+
+  @staticmethod
+  def from_world(joints: np.ndarray, batch: dict) -> np.ndarray:
+    """World joints f32[B, ..., 3] -> each sample's grid frame: the inverse of `to_world`
+    (p_grid = p_world @ R(yaw)^T - origin)."""
+    joints, origin, yaw = _frames(joints, batch)
+    out = np.empty_like(joints)
+    for i in range(len(origin)):
+      out[i] = joints[i] @ pipeline.yaw_matrix(float(yaw[i])).T - origin[i]
     return out.astype(np.float32)
 
   def generate(self, samples: Sequence[Sample], key: jax.Array, **kwargs) -> np.ndarray:

@@ -108,6 +108,9 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.data.random_crop = False
   c.data.yaw_augment = True
   c.data.mirror_prob = 0.0  # left-right reflections in training (official: 0); docs/deviations.md
+  # rotate each window so that the subject faces +z in its first frame, train and test, instead of
+  # the random training yaw (official: False); docs/deviations.md
+  c.data.canonical_heading = False
   c.data.num_workers = 0
   # -1: sized for the source (synthetic: 512/256/1024/0; official: the pipeline defaults).
   c.data.max_human_points = -1

@@ -161,6 +161,84 @@ def test_mirror_probability_and_the_official_draws_without_it():
     pipeline.PipelineConfig(mirror_prob=1.5)
 
 
+def test_first_frame_heading_reads_the_yaw_of_a_posed_body():
+  from uniinter_jax.data import _motion as mo
+  offsets = []
+  for h in (-3.0, -1.2, 0.0, 0.4, 2.5):
+    joints = mo.forward_kinematics(mo.Plan.standing(2, np.array([0.3, -1.0]), h), 1.0)
+    got = pipeline.first_frame_heading(joints[0])
+    offsets.append(np.angle(np.exp(1j * (got - h))))
+    # yaw_matrix(-h) turns the body to face +z: its left hip is then on the +x side of its right
+    turned = joints[0] @ pipeline.yaw_matrix(-got).T
+    assert turned[1, 0] > turned[2, 0] and abs(pipeline.first_frame_heading(turned)) < 1e-6
+  # rotation covariant (one offset for every yaw), and that offset is the rest pose's own
+  # asymmetry (the SMPL rest offsets' hips and shoulders are 0.26 degrees off square)
+  assert np.ptp(offsets) < 1e-9 and abs(offsets[0]) < np.radians(0.5), offsets
+  with pytest.raises(ValueError, match=r"joints: expected shape \(22, 3\) \(one frame\), got \(2, 22, 3\)"):
+    pipeline.first_frame_heading(joints)
+  with pytest.raises(ValueError, match="joints: the hips and shoulders give no left-right direction"):
+    pipeline.first_frame_heading(np.zeros((22, 3)))
+
+
+def test_canonical_heading_faces_every_window_along_z_and_round_trips():
+  from uniinter_jax.generate import Generator
+  s = make_sample("compound", "synthetic")
+  cfg = dataclasses.replace(CFG, random_crop=True, swap_prob=0.0, test_second_subject=False, canonical_heading=True)
+  for i in range(6):
+    for train in (True, False):
+      out = pipeline.prepare(s, cfg, np.random.default_rng(i), train=train)
+      st = int(out["start"])
+      assert abs(pipeline.first_frame_heading(out["joints"][0])) < 1e-5
+      assert np.isclose(out["yaw"], -pipeline.first_frame_heading(s.joints[st]), atol=1e-6)
+      # the same rigid motion for every entity, and Generator.to_world undoes it
+      R = pipeline.yaw_matrix(out["yaw"])
+      rel = s.objects[0].points[st:st + 16] - s.joints[st:st + 16, :1]
+      np.testing.assert_allclose(out["object_points"][:, :30] - out["joints"][:, :1], rel @ R.T, atol=1e-4)
+      world = Generator.to_world(out["joints"][None], {"origin": out["origin"][None], "yaw": out["yaw"][None]})[0]
+      np.testing.assert_allclose(world, s.joints[st:st + 16], atol=1e-4)
+      frame = {"origin": out["origin"][None], "yaw": out["yaw"][None]}
+      np.testing.assert_allclose(Generator.from_world(world[None], frame)[0], out["joints"], atol=1e-4)
+  for f in (Generator.to_world, Generator.from_world):
+    with pytest.raises(ValueError, match=r"joints: expected shape \(1, \.\.\., 3\) for a batch of 1, got \(2, 16, 22, 3\)"):
+      f(np.zeros((2, 16, 22, 3)), frame)
+  # it replaces the random yaw: yaw_augment draws nothing, so the crop follows the subject swap
+  a = pipeline.prepare(s, cfg, np.random.default_rng(3), train=True)
+  replay = np.random.default_rng(3)
+  replay.uniform()  # the subject swap (two-person data)
+  assert a["start"] == int(replay.integers(0, s.num_frames - 16 + 1))
+  # with the mirror, a reflected window is the unreflected one with x -> -x and the joints relabelled
+  from uniinter_jax import skeleton
+  both = dataclasses.replace(cfg, random_crop=False, mirror_prob=1.0)
+  m = pipeline.prepare(s, both, np.random.default_rng(0), train=True)
+  p = pipeline.prepare(s, dataclasses.replace(both, mirror_prob=0.0), np.random.default_rng(0), train=True)
+  flip = np.array([-1.0, 1.0, 1.0], np.float32)
+  np.testing.assert_allclose(m["joints"], (p["joints"] * flip)[:, list(skeleton.MIRROR)], atol=1e-5)
+  np.testing.assert_allclose(m["object_points"], p["object_points"] * flip, atol=1e-5)
+  assert abs(pipeline.first_frame_heading(m["joints"][0])) < 1e-5
+  # on a centred grid the reflection is a permutation of voxel columns (x index i <-> n - i about
+  # the origin's column n / 2; column 0 has no partner inside the grid): what the UIV holds for the
+  # subject's left in one window it holds for its right in the mirrored one
+  grid = Grid.like_paper(16)
+  vm, vp = (np.asarray(pipeline.model_inputs(grid, pipeline.collate([x]))["uiv"][0]) for x in (m, p))
+  assert vp.sum() > 0
+  np.testing.assert_array_equal(vm[:, 1:], vp[:, 1:][:, ::-1])
+
+
+def test_canonical_heading_puts_the_probes_left_mode_on_plus_x():
+  """The probes' modes share frame 0 (benchmark v6), so the canonical frame tells nothing of
+  the mode, and the subject's left is +x of the grid in every condition."""
+  from uniinter_jax.data import synthetic as sy
+  cfg = dataclasses.replace(CFG, canonical_heading=True, max_object_points=512, max_scene_points=1024)
+  for task in ("hoi", "hsi"):
+    for i in range(3):
+      left, right = sy.probe_modes(sy.SyntheticConfig(num_frames=40), task, i)
+      np.testing.assert_array_equal(left.joints[0], right.joints[0])
+      a, b = (pipeline.prepare(x, cfg, None, train=False) for x in (left, right))
+      assert a["yaw"] == b["yaw"]
+      np.testing.assert_array_equal(a["object_points"], b["object_points"])
+      assert a["joints"][-1, 0, 0] > 0.1 and b["joints"][-1, 0, 0] < -0.1, (task, i)
+
+
 def test_errors_name_the_problem():
   s = make_sample("hoi", "manip", frames=10)
   with pytest.raises(ValueError, match="10 frames"):

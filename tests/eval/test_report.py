@@ -121,6 +121,41 @@ def test_evaluate_runs_every_task_with_baselines(runs, tmp_path):
   json.dumps(res)  # JSON-able
 
 
+def test_a_run_in_the_canonical_frame_is_scored_in_the_main_runs_frame(runs, tmp_path, monkeypatch):
+  """A baseline prepared with data.canonical_heading samples in its own frame, and its motions
+  are scored in the main run's: a stand-in sampler checks the frame it is given and returns each
+  window's ground truth in it, which scores 0 cm for both runs only if the frames are converted."""
+  heat, _, _ = runs
+  cfg = tiny_run_config("unified", T)
+  cfg.data.canonical_heading = True
+  canon = str(tmp_path / "canon")
+  save_untrained_run(canon, cfg, step=3)
+  seen = []
+
+  def truth(self, batch, key, *, num_samples=1, **kw):
+    joints = np.asarray(batch["joints"])
+    heading = np.array([pipeline.first_frame_heading(j[0]) for j in joints])
+    seen.append((self.pipeline_config.canonical_heading, bool(np.all(np.abs(heading) < 1e-4))))
+    return np.repeat(joints[:, None], num_samples, axis=1)
+
+  monkeypatch.setattr(Generator, "sample", truth)
+  settings = report.Settings(num_sequences=1, num_samples=2, repetitions=2, num_steps=2, chunk=4)
+  res = report.evaluate_runs(heat, [canon], settings, tasks=["hoi", "hsi"])
+  # each run got its windows in its own frame: the canonical run's face +z, the main run's do not
+  assert seen == [(False, False), (True, True), (False, False), (True, True)], seen
+  for task, proto, key in (("hoi", "omomo", "mpjpe_cm"), ("hsi", "trumans", "mpjpe_cm")):
+    rows = res["tasks"][task]["protocols"][proto]["rows"]
+    labels = [r["label"] for r in res["runs"]]
+    assert rows[labels[0]][key] == pytest.approx(0, abs=1e-4)
+    assert rows[labels[1]][key] == pytest.approx(0, abs=1e-4), (task, rows[labels[1]][key])
+  # and the frames do differ: the canonical batch's joints are not the main run's
+  a, b = Generator.from_workdir(heat), Generator.from_workdir(canon)
+  sample = report.task_samples(a.config, "hoi", "test", 1)
+  ba, bb = report.windows(a, sample, "sliding"), report.windows(b, sample, "sliding")
+  assert np.abs(ba["joints"] - bb["joints"]).max() > 0.05
+  np.testing.assert_allclose(Generator.from_world(b.to_world(bb["joints"], bb), ba), ba["joints"], atol=1e-4)
+
+
 def test_evaluate_cli_writes_markdown_and_json(runs, tmp_path):
   import subprocess
   import sys

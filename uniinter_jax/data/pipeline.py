@@ -19,6 +19,14 @@ A deviation, off by default (`PipelineConfig.mirror_prob`, docs/deviations.md): 
 may also reflect a sample left-right (x -> -x after the yaw, every entity with it), relabel
 the subject's joints (`skeleton.MIRROR`), swap the hand-contact labels and the words "left" /
 "right" in the text, as HumanML3D's mirrored copies do.
+
+A second deviation, off by default (`PipelineConfig.canonical_heading`, docs/deviations.md):
+rotate every sample, in training and at test, so that the subject faces +z in the window's
+first frame (`first_frame_heading`, from the hips and shoulders, as HumanML3D canonicalises its
+motions), instead of the official random yaw. The grid's x axis is then the subject's left-right
+axis, so the mirror above is a permutation of the grid's voxel columns (x -> -x about the
+origin column) and "left of the subject" is one direction of the grid for every sample. The
+rotation is stored in "yaw" like the official one, so `Generator.to_world` undoes it.
 """
 from __future__ import annotations
 
@@ -55,6 +63,9 @@ class PipelineConfig:
   test_second_subject: at test the second person is the subject (official: True).
   mirror_prob: training probability of a left-right reflection (`mirror_text`; official 0:
     none). At 0 no random number is drawn for it, so the other draws are the official ones.
+  canonical_heading: rotate each sample (train and test) so that the subject faces +z in the
+    window's first frame (`first_frame_heading`), in place of the random training yaw
+    (`yaw_augment` is then unused and draws nothing). Official: False.
   max_*_points: padded point counts per UIV channel (per frame for humans,
     objects and dynamic scenes, in all for the static scene). A sample with
     more points raises an error naming the field: nothing is dropped silently.
@@ -65,6 +76,7 @@ class PipelineConfig:
   swap_prob: float = 0.5
   test_second_subject: bool = True
   mirror_prob: float = 0.0
+  canonical_heading: bool = False
   max_human_points: int = 10475
   max_object_points: int = 8192
   max_scene_points: int = 65536
@@ -80,6 +92,23 @@ class PipelineConfig:
     for f in ("max_human_points", "max_object_points", "max_scene_points", "max_dynamic_scene_points"):
       if getattr(self, f) < 0:
         raise ValueError(f"{f}: expected >= 0, got {getattr(self, f)}")
+
+
+def first_frame_heading(joints) -> float:
+  """The yaw (radians, `yaw_matrix`'s convention: yaw_matrix(h) maps +z to the facing
+  direction) that a body faces, from one frame's joints f[22, 3]: the floor normal of
+  the left-to-right axis averaged over the hips and the shoulders (HumanML3D's rule); with the
+  subject's left at +x when it faces +z."""
+  j = np.asarray(joints, np.float64)
+  if j.shape != (skeleton.NUM_JOINTS, 3):
+    raise ValueError(f"joints: expected shape ({skeleton.NUM_JOINTS}, 3) (one frame), got {j.shape}")
+  across = (j[skeleton.LEFT_HIP] - j[skeleton.RIGHT_HIP]) + (j[skeleton.LEFT_SHOULDER] - j[skeleton.RIGHT_SHOULDER])
+  lx, lz = float(across[0]), float(across[2])
+  if not np.isfinite(lx + lz) or np.hypot(lx, lz) < 1e-6:
+    raise ValueError(f"joints: the hips and shoulders give no left-right direction on the floor "
+                     f"(horizontal extent {np.hypot(lx, lz):.2e} m)")
+  # left = (cos h, 0, -sin h) for forward (sin h, 0, cos h)
+  return float(np.arctan2(-lz, lx))
 
 
 def yaw_matrix(theta: float) -> np.ndarray:
@@ -172,12 +201,9 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
         raise ValueError(f"{where}: a subject swap needs subject_body and humans[0] (the partner's body)")
       joints = np.asarray(sample.partner_joints, np.float64)
       humans = [Entity(np.asarray(sample.subject_body), None, "partner")] + humans[1:]
-  theta = float(rng.uniform(0.0, 2.0 * np.pi)) if (train and config.yaw_augment) else 0.0
+  canonical = config.canonical_heading
+  theta = float(rng.uniform(0.0, 2.0 * np.pi)) if (train and config.yaw_augment and not canonical) else 0.0
   mirrored = bool(train and config.mirror_prob > 0 and rng.uniform() < config.mirror_prob)
-  R = yaw_matrix(theta)
-  if mirrored:
-    R = np.diag([-1.0, 1.0, 1.0]) @ R  # the yaw, then x -> -x
-  rot = (lambda p: np.asarray(p, np.float64) @ R.T) if (theta or mirrored) else (lambda p: np.asarray(p, np.float64))
   if start is not None:
     if train:
       raise ValueError("start: only for test-mode preparation (train=False)")
@@ -194,6 +220,12 @@ def prepare(sample: Sample, config: PipelineConfig, rng: np.random.Generator | N
     if not 0 <= start <= L - T:
       raise ValueError(f"{where}: official start frame {start} does not fit {T} frames in {L}")
   sl = slice(start, start + T)
+  if canonical:  # the first frame of the window faces +z
+    theta = -first_frame_heading(joints[start])
+  R = yaw_matrix(theta)
+  if mirrored:
+    R = np.diag([-1.0, 1.0, 1.0]) @ R  # the yaw, then x -> -x
+  rot = (lambda p: np.asarray(p, np.float64) @ R.T) if (theta or mirrored) else (lambda p: np.asarray(p, np.float64))
   joints = rot(joints)[sl]
   if mirrored:
     joints = joints[:, skeleton.MIRROR]  # the reflected left wrist is the new right wrist

@@ -796,7 +796,9 @@ def _probe_hsi(rng: np.random.Generator, cfg: SyntheticConfig, mode: int) -> Sam
   side = 1.0 if mode == 0 else -1.0
   r = max(w, d) / 2 + 0.45
   plan = mo.Plan.standing(T, start, yaw0)
-  mo.walk(plan, [start, start + fwd * 0.25 + left * side * 0.2 * r, c + left * side * r, goal], 0, speed)
+  # frame 0 stands facing the obstacle in both modes (benchmark v6): a window's first frame then
+  # tells nothing of the mode, also where it sets the grid's heading (`canonical_heading`)
+  mo.walk(plan, [start, start + fwd * 0.25 + left * side * 0.2 * r, c + left * side * r, goal], 1, speed)
   joints = mo.forward_kinematics(plan, scale)
   scene = _scene_points([box], cfg.scene_points, rng)
   goal3 = np.array([goal[0], 0.0, goal[1]], np.float32)

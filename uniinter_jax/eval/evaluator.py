@@ -41,7 +41,7 @@ import optax
 
 from uniinter_jax import skeleton as sk
 
-VERSION = 5  # bump when features, architecture, labels or training data change meaning
+VERSION = 6  # bump when features, architecture, labels or training data change meaning
 
 METADATA_FILE = "metadata.json"
 PARAMS_DIR = "params"

@@ -216,8 +216,14 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
             (MEAN, np.broadcast_to(mean, (n, 1) + mean.shape).copy(), 0.0)]
     for g, run in zip(gens, runs):
       t0 = time.perf_counter()
-      preds = g.sample(batch, jax.random.PRNGKey(settings.seed), num_samples=S, num_steps=settings.num_steps,
+      # a run prepared in another frame (data.canonical_heading) samples in its own frame, and its
+      # motions are scored in the main run's (the same windows, the same world)
+      own = g.pipeline_config.canonical_heading != main.pipeline_config.canonical_heading
+      gb = windows(g, samples, settings.windows) if own else batch
+      preds = g.sample(gb, jax.random.PRNGKey(settings.seed), num_samples=S, num_steps=settings.num_steps,
                        eta=settings.eta, guidance_weight=settings.guidance, spacing=settings.spacing)
+      if own:
+        preds = Generator.from_world(g.to_world(preds, gb), batch)
       dt = time.perf_counter() - t0
       say(f"  {run['label']}: {n * S} samples in {dt:.1f} s")
       rows.append((run["label"], preds, dt))

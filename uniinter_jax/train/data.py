@@ -43,6 +43,7 @@ def pipeline_config(config, source: str) -> pipeline.PipelineConfig:
       kw[f] = defaults[f]
   return pipeline.PipelineConfig(num_frames=int(config.model.num_frames), random_crop=bool(d.random_crop),
                                  yaw_augment=bool(d.yaw_augment), mirror_prob=float(d.get("mirror_prob", 0.0)),
+                                 canonical_heading=bool(d.get("canonical_heading", False)),
                                  **kw)
 
 
