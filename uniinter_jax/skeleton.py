@@ -146,6 +146,14 @@ def heading(joints: jax.Array, frame: int = 0) -> jax.Array:
   return safe_normalize(jnp.cross(s_l, s_r))
 
 
+def left_right_axis(joints) -> np.ndarray:
+  """The body's left-pointing axis f64[..., 3] of joints f[..., 22, 3] (numpy): (left hip -
+  right hip) + (left shoulder - right shoulder), HumanML3D's rule; its floor normal
+  cross(axis, +y) is the facing direction (an SMPL rest body: left at +x, facing +z)."""
+  j = np.asarray(joints, np.float64)
+  return (j[..., LEFT_HIP, :] - j[..., RIGHT_HIP, :]) + (j[..., LEFT_SHOULDER, :] - j[..., RIGHT_SHOULDER, :])
+
+
 def mirror(joints: jax.Array) -> jax.Array:
   """Swaps left and right joint labels: joints f32[..., 22, C] -> same shape.
 

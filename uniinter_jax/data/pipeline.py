@@ -102,7 +102,7 @@ def first_frame_heading(joints) -> float:
   j = np.asarray(joints, np.float64)
   if j.shape != (skeleton.NUM_JOINTS, 3):
     raise ValueError(f"joints: expected shape ({skeleton.NUM_JOINTS}, 3) (one frame), got {j.shape}")
-  across = (j[skeleton.LEFT_HIP] - j[skeleton.RIGHT_HIP]) + (j[skeleton.LEFT_SHOULDER] - j[skeleton.RIGHT_SHOULDER])
+  across = skeleton.left_right_axis(j)
   lx, lz = float(across[0]), float(across[2])
   if not np.isfinite(lx + lz) or np.hypot(lx, lz) < 1e-6:
     raise ValueError(f"joints: the hips and shoulders give no left-right direction on the floor "

@@ -135,7 +135,7 @@ def motion_features(joints) -> np.ndarray:
     raise ValueError("joints: expected finite values")
   c = j - j[:, :1, sk.PELVIS:sk.PELVIS + 1]
   f0 = c[:, 0]
-  across = (f0[:, sk.LEFT_HIP] - f0[:, sk.RIGHT_HIP]) + (f0[:, sk.LEFT_SHOULDER] - f0[:, sk.RIGHT_SHOULDER])
+  across = sk.left_right_axis(f0)
   fwd = np.stack([-across[:, 2], across[:, 0]], -1)  # (x, z) of cross(across, +y)
   norm = np.linalg.norm(fwd, axis=-1)
   ok = norm > 1e-8
