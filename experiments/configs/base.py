@@ -40,11 +40,12 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.seed = 0
 
   # Model: every ModelConfig field (so any can be overridden from the command line). The
-  # implementation switches conv_impl, attention_impl and attention_chunk_size default to
+  # implementation switches conv_impl, attention_impl and the attention block sizes default to
   # 'auto' (the backend's choice, `ModelConfig.resolved`); 'xla' / 'xla' is the faithful path.
   model = get_preset(scale)
   c.model = ml_collections.ConfigDict(dataclasses.asdict(model))
   c.model.attention_chunk_size = _auto(model.attention_chunk_size)  # 'auto' or an int
+  c.model.attention_key_chunk_size = _auto(model.attention_key_chunk_size)
 
   c.diffusion = ml_collections.ConfigDict()
   c.diffusion.schedule = "cosine"

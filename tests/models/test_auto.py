@@ -21,22 +21,23 @@ from train_helpers import small_config  # noqa: E402
 
 def test_resolution_by_backend():
   cfg = get_preset("tiny")
-  assert (cfg.conv_impl, cfg.attention_impl, cfg.attention_chunk_size) == ("auto", "auto", "auto")
+  switches = lambda c: (c.conv_impl, c.attention_impl, c.attention_chunk_size, c.attention_key_chunk_size)
+  assert switches(cfg) == ("auto",) * 4
   cpu = cfg.resolved("cpu")
-  assert (cpu.conv_impl, cpu.attention_impl, cpu.attention_chunk_size) == ("matmul", "chunked", 128)
+  assert switches(cpu) == ("matmul", "flash", 1728, 864)
   for backend in ("gpu", "cuda", "tpu"):
     acc = cfg.resolved(backend)
-    assert (acc.conv_impl, acc.attention_impl, acc.attention_chunk_size) == ("xla", "chunked", 2048)
+    assert switches(acc) == ("xla", "chunked", 2048, 2048)
   assert cfg.resolved() == cfg.resolved(jax.default_backend())
   assert auto_choices("cpu") == AUTO_CHOICES["cpu"] and auto_choices("cpu") is not AUTO_CHOICES["cpu"]
   # explicit values are kept; a resolved config resolves to itself
   faithful = cfg.replace(conv_impl="xla", attention_impl="xla")
   r = faithful.resolved("cpu")
-  assert (r.conv_impl, r.attention_impl, r.attention_chunk_size) == ("xla", "xla", 128)
+  assert switches(r) == ("xla", "xla", 1728, 864)
   assert cpu.is_resolved and cpu.resolved("gpu") is cpu
   # only implementation fields change
   diff = {f.name for f in dataclasses.fields(ModelConfig) if getattr(cfg, f.name) != getattr(cpu, f.name)}
-  assert diff == {"conv_impl", "attention_impl", "attention_chunk_size"}
+  assert diff == {"conv_impl", "attention_impl", "attention_chunk_size", "attention_key_chunk_size"}
 
 
 def test_chunk_size_accepts_strings_from_the_command_line_and_rejects_garbage():
@@ -45,6 +46,9 @@ def test_chunk_size_accepts_strings_from_the_command_line_and_rejects_garbage():
     get_preset("tiny", attention_chunk_size="big")
   with pytest.raises(ValueError, match="ModelConfig.attention_chunk_size"):
     get_preset("tiny", attention_chunk_size=0)
+  assert get_preset("tiny", attention_key_chunk_size="96").attention_key_chunk_size == 96
+  with pytest.raises(ValueError, match="ModelConfig.attention_key_chunk_size: expected a positive int or 'auto', got -1"):
+    get_preset("tiny", attention_key_chunk_size=-1)
   with pytest.raises(ValueError, match="ModelConfig.conv_impl: expected one of"):
     get_preset("tiny", conv_impl="fft")
 
@@ -123,10 +127,12 @@ def test_fingerprint_ignores_the_switches():
   c_auto = small_config()
   c_fast = small_config()
   c_fast.model.conv_impl, c_fast.model.attention_impl, c_fast.model.attention_chunk_size = "matmul", "chunked", 128
+  c_flash = small_config()
+  c_flash.model.attention_impl, c_flash.model.attention_key_chunk_size = "flash", 32
   c_slow = small_config()
   c_slow.model.conv_impl, c_slow.model.attention_impl, c_slow.model.attention_chunk_size = "xla", "xla", 1024
   c_slow.loss.fused, c_slow.train.num_microbatches = False, 2
-  assert fingerprint(c_auto) == fingerprint(c_fast) == fingerprint(c_slow)
+  assert fingerprint(c_auto) == fingerprint(c_fast) == fingerprint(c_slow) == fingerprint(c_flash)
   c_other = small_config()
   c_other.model.widths = (16,)
   c_other.model.cond_widths = (16, 16)

@@ -80,7 +80,7 @@ class AttentionBlock(nn.Module):
 
   Attributes:
     num_heads: heads H (official: 1); C must divide by H.
-    impl, chunk_size: see `uniinter_jax.models.attention.attention`.
+    impl, chunk_size, key_chunk_size: see `uniinter_jax.models.attention.attention`.
     num_groups, norm_eps, dtype: as ResBlock.
   Call args:
     x: [B, X, Y, Z, C].
@@ -93,6 +93,7 @@ class AttentionBlock(nn.Module):
   num_groups: int = 8
   norm_eps: float = 1e-5
   dtype: Any = jnp.float32
+  key_chunk_size: int = 1024
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
@@ -103,7 +104,7 @@ class AttentionBlock(nn.Module):
     qkv = Dense(3 * c, dtype=self.dtype, name="qkv")(h).reshape(b, sx * sy * sz, 3, self.num_heads,
                                                                 c // self.num_heads)
     q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]
-    out = attention(q, k, v, impl=self.impl, chunk_size=self.chunk_size)
+    out = attention(q, k, v, impl=self.impl, chunk_size=self.chunk_size, key_chunk_size=self.key_chunk_size)
     out = Dense(c, dtype=self.dtype, name="proj")(out.reshape(b, sx, sy, sz, c))
     return x.astype(self.dtype) + out
 

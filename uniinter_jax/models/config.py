@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 REPRESENTATIONS = ("heatmap", "regression")
 DTYPES = ("float32", "bfloat16")
-ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked")
+ATTENTION_IMPLS = ("auto", "xla", "cudnn", "chunked", "flash")
 CONV_IMPLS = ("xla", "matmul")
 INPUT_SKIPS = ("none", "jointwise")
 SKIP_BLENDS = ("logits", "mixture")  # `models.skip.blend`
@@ -30,13 +30,15 @@ AUTO = "auto"
 # `jax.default_backend()`. None of them changes the function the model computes (same
 # parameters, same values to float rounding; tests/models/test_auto.py). CPU: the im2col /
 # shift-sum GEMM convolutions (several times faster than XLA's CPU convolution, see
-# docs/benchmarks.md) and 128-query attention blocks (a [128, 13,824] f32 score block, 7 MB,
-# stays in a 32 MB L3; 1,024-query blocks made the 24^3 attention 2.4x slower). Accelerators:
-# XLA's convolutions (cuDNN on GPU) and 2,048-query blocks (few, large blocks keep the
-# device busy; never the full N x N matrix).
+# docs/benchmarks.md) and the tiled attention with its own VJP over [1,728, 864] tiles (one
+# sample's 24^3 attention: forward 2x, forward + backward 2.5x faster than 128-query 'chunked'
+# blocks, docs/benchmarks.md). Accelerators: XLA's convolutions (cuDNN on GPU) and 2,048-query
+# 'chunked' blocks (few, large blocks keep the device busy; never the full N x N matrix).
 AUTO_CHOICES = {
-    "cpu": {"conv_impl": "matmul", "attention_impl": "chunked", "attention_chunk_size": 128},
-    "accelerator": {"conv_impl": "xla", "attention_impl": "chunked", "attention_chunk_size": 2048},
+    "cpu": {"conv_impl": "matmul", "attention_impl": "flash", "attention_chunk_size": 1728,
+            "attention_key_chunk_size": 864},
+    "accelerator": {"conv_impl": "xla", "attention_impl": "chunked", "attention_chunk_size": 2048,
+                    "attention_key_chunk_size": 2048},
 }
 
 
@@ -82,10 +84,13 @@ class ModelConfig:
     regression_hidden: hidden width of the regression head's MLP.
     dtype: compute dtype, 'float32' or 'bfloat16' (params, norms and softmax stay float32).
     remat: rematerialise each residual / attention block in the backward pass.
-    attention_impl: 'auto' (default: the backend's choice, see `AUTO_CHOICES`; 'chunked' on
-      every backend today), 'xla' (the full N x N matrix: the faithful reference), 'cudnn' or
-      'chunked' (query-blocked, never materialises the N x N matrix, remat per block).
-    attention_chunk_size: query block length for 'chunked', or 'auto' (default: 128 on CPU,
+    attention_impl: 'auto' (default: the backend's choice, see `AUTO_CHOICES`; 'flash' on
+      CPU, 'chunked' elsewhere), 'xla' (the full N x N matrix: the faithful reference), 'cudnn',
+      'chunked' (query-blocked, never materialises the N x N matrix, remat per block) or
+      'flash' (query x key tiles, online softmax, its own VJP: `attention.flash_attention`).
+    attention_chunk_size: query block length for 'chunked' and 'flash', or 'auto' (default:
+      1,728 on CPU, 2,048 elsewhere).
+    attention_key_chunk_size: key block length for 'flash', or 'auto' (default: 864 on CPU,
       2,048 elsewhere).
     conv_impl: how every 3-D convolution runs: 'auto' (default: 'matmul' on CPU, 'xla'
       elsewhere), 'xla' (`lax.conv_general_dilated`: the faithful reference) or 'matmul'
@@ -141,6 +146,7 @@ class ModelConfig:
   remat: bool = False
   attention_impl: str = "auto"
   attention_chunk_size: int | str = AUTO
+  attention_key_chunk_size: int | str = AUTO
   conv_impl: str = AUTO
   input_skip: str = "none"
   input_skip_kernel: int = 3
@@ -162,19 +168,21 @@ class ModelConfig:
         except TypeError as e:
           raise ValueError(f"ModelConfig.{name}: expected a sequence of ints, got {value!r}") from e
     # An ml_collections override of the 'auto' string arrives as a string ("128").
-    chunk = self.attention_chunk_size
-    if isinstance(chunk, str) and chunk != AUTO:
-      try:
-        object.__setattr__(self, "attention_chunk_size", int(chunk))
-      except ValueError as e:
-        raise ValueError(f"ModelConfig.attention_chunk_size: expected a positive int or {AUTO!r}, "
-                         f"got {chunk!r}") from e
+    for name in ("attention_chunk_size", "attention_key_chunk_size"):
+      chunk = getattr(self, name)
+      if isinstance(chunk, str) and chunk != AUTO:
+        try:
+          object.__setattr__(self, name, int(chunk))
+        except ValueError as e:
+          raise ValueError(f"ModelConfig.{name}: expected a positive int or {AUTO!r}, "
+                           f"got {chunk!r}") from e
     self._validate()
 
   @property
   def is_resolved(self) -> bool:
     """True when no implementation switch is 'auto'."""
-    return AUTO not in (self.conv_impl, self.attention_impl, self.attention_chunk_size)
+    return AUTO not in (self.conv_impl, self.attention_impl, self.attention_chunk_size,
+                        self.attention_key_chunk_size)
 
   def resolved(self, backend: str | None = None) -> "ModelConfig":
     """A copy with every 'auto' switch replaced by `auto_choices(backend)`'s value (explicit
@@ -237,9 +245,10 @@ class ModelConfig:
 
     if len(self.grid_shape) != 3 or any(n < 1 for n in self.grid_shape):
       fail("grid_shape", "3 positive ints (X, Y, Z)", self.grid_shape)
-    if self.attention_chunk_size != AUTO and (isinstance(self.attention_chunk_size, bool) or not isinstance(
-        self.attention_chunk_size, int) or self.attention_chunk_size < 1):
-      fail("attention_chunk_size", f"a positive int or {AUTO!r}", self.attention_chunk_size)
+    for name in ("attention_chunk_size", "attention_key_chunk_size"):
+      chunk = getattr(self, name)
+      if chunk != AUTO and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        fail(name, f"a positive int or {AUTO!r}", chunk)
     for name in ("num_frames", "num_joints", "time_dim", "text_dim", "num_heads", "num_groups",
                  "cond_kernel", "regression_hidden"):
       if int(getattr(self, name)) < 1:

@@ -142,7 +142,7 @@ class Denoiser(nn.Module):
   def _attn(self, cls, name):
     cfg = self.config
     return cls(cfg.num_heads, cfg.attention_impl, cfg.attention_chunk_size, cfg.num_groups,
-               cfg.norm_eps, cfg.compute_dtype, name=name)
+               cfg.norm_eps, cfg.compute_dtype, key_chunk_size=cfg.attention_key_chunk_size, name=name)
 
   def _encoder(self, h, emb, conds, train):
     """Encoder levels + bottleneck. Returns (bottleneck output, skips = downsampled outputs)."""
