@@ -248,12 +248,48 @@ _im2col.defvjp(_im2col_fwd, _im2col_bwd)
 def _im2col_dot(x: jax.Array, w: jax.Array, geometry) -> jax.Array:
   """`_im2col(x) @ w` (x [B, X, Y, Z, C], w [k^3 C, D]) whose backward pass rebuilds the columns.
 
-  Only x (k^3 times smaller than the columns) is kept for the backward pass; the weight
-  gradient cols^T g is summed over slabs of output planes, each slab's columns rebuilt from
-  x inside a lax.scan (`_im2col_t_dot`), so the full column matrix exists only transiently
-  in the forward pass.
+  Only x (k^3 times smaller than the columns) is kept for the backward pass. Where the columns
+  exceed `_SMALL_COLUMNS_BYTES`, the forward product runs by slabs of output planes (a
+  lax.fori_loop), and the weight gradient cols^T g is summed over the same slabs, each slab's
+  columns rebuilt from x inside a lax.scan (`_im2col_t_dot`): the full column matrix never
+  exists.
   """
-  return jnp.dot(_im2col(x, geometry), w)
+  k, stride, spatial, out_shape = geometry
+  if _columns_fit(x, geometry):
+    return jnp.dot(_im2col(x, geometry), w)
+  # By slabs of output planes (`_slabs`), each slab's columns built from its input planes and
+  # multiplied at once, written into the output in place: the column matrix never exists
+  # whole, and the product is stored, so XLA does not fuse the output's consumers (e.g. a
+  # softmax's reductions) into the GEMM.
+  planes, xp, span, slab_out = _slabs(x, geometry)
+  out = jnp.zeros((x.shape[0],) + tuple(out_shape) + (w.shape[-1],), jnp.promote_types(x.dtype, w.dtype))
+
+  def body(i, out):
+    xs = jax.lax.dynamic_slice_in_dim(xp, i * planes * stride, span, axis=1)
+    return jax.lax.dynamic_update_slice_in_dim(out, jnp.dot(_slab_columns(xs, k, stride, slab_out), w),
+                                               i * planes, axis=1)
+
+  return jax.lax.fori_loop(0, out_shape[0] // planes, body, out)
+
+
+def _columns_fit(x: jax.Array, geometry) -> bool:
+  """Whether x's whole im2col matrix is small enough (`_SMALL_COLUMNS_BYTES`) to build at once."""
+  k, stride, spatial, out_shape = geometry
+  return (out_shape[0] == 1 or
+          x.shape[0] * math.prod(out_shape) * k ** 3 * x.shape[-1] * x.dtype.itemsize <= _SMALL_COLUMNS_BYTES)
+
+
+def _slabs(x: jax.Array, geometry):
+  """(planes, x padded along X, span, slab output shape) of the slab loops: a slab is the largest
+  proper divisor of X' output planes whose B * planes * Y' * Z' rows stay within
+  `_WEIGHT_GRAD_ROWS`; it reads `span` padded input planes."""
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  plane = x.shape[0] * out_shape[1] * out_shape[2]
+  planes = max(d for d in range(1, out_shape[0] + 1)
+               if out_shape[0] % d == 0 and (d == 1 or (d * plane <= _WEIGHT_GRAD_ROWS and d < out_shape[0])))
+  xp = jax.lax.pad(x, jnp.zeros((), x.dtype), ((0, 0, 0), (pad, pad, 0)) + ((0, 0, 0),) * 3)  # X only
+  return planes, xp, stride * (planes - 1) + k, (planes,) + tuple(out_shape[1:])
 
 
 def _im2col_dot_fwd(x, w, geometry):
@@ -277,18 +313,12 @@ def _im2col_t_dot(x: jax.Array, g: jax.Array, geometry) -> jax.Array:
   at most `_SMALL_COLUMNS_BYTES` are rebuilt whole (XLA then shares them with the forward's).
   """
   k, stride, spatial, out_shape = geometry
-  pad = k // 2
-  b, c = x.shape[0], x.shape[-1]
-  plane = b * out_shape[1] * out_shape[2]
-  planes = max(d for d in range(1, out_shape[0] + 1)
-               if out_shape[0] % d == 0 and (d == 1 or (d * plane <= _WEIGHT_GRAD_ROWS and d < out_shape[0])))
+  c = x.shape[-1]
   acc_dtype = jnp.promote_types(x.dtype, g.dtype)
-  if out_shape[0] == 1 or plane * out_shape[0] * k ** 3 * c * x.dtype.itemsize <= _SMALL_COLUMNS_BYTES:
+  if _columns_fit(x, geometry):
     cols = _im2col(x, geometry)
     return jnp.dot(cols.reshape(-1, cols.shape[-1]).T, g.reshape(-1, g.shape[-1]), preferred_element_type=acc_dtype)
-  xp = jax.lax.pad(x, jnp.zeros((), x.dtype), ((0, 0, 0), (pad, pad, 0)) + ((0, 0, 0),) * 3)  # X only
-  span = stride * (planes - 1) + k
-  slab_out = (planes,) + tuple(out_shape[1:])
+  planes, xp, span, slab_out = _slabs(x, geometry)
 
   def body(acc, i):
     # the padded input planes that output planes [i * planes, (i + 1) * planes) read
