@@ -479,7 +479,7 @@ def ddim_step(schedule: Schedule, x_t: jax.Array, t: jax.Array, t_prev: jax.Arra
 
 def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...], key: jax.Array, *,
                 num_steps: int = 100, eta=0.0, guidance_weight=None, x_T: jax.Array | None = None,
-                return_trajectory: bool = False, spacing: str = "uniform"):
+                return_trajectory: bool = False, spacing: str = "uniform", layout=None):
   """DDIM sampling with an x0-predicting denoiser, as one `lax.scan` (one jit compiles it all).
 
   Starting from x_T ~ N(0, I) (drawn from `key` unless given), for t = t_{S-1}, ..., t_0 = 1:
@@ -497,6 +497,10 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     x_T: optional f32[*shape] starting noise (then `key` only feeds the eta noise).
     return_trajectory: also return the x_t fed to the network at each step.
     spacing: which S of the N steps, "uniform" (official) or "quadratic"; see `ddim_timesteps`.
+    layout: None, or (fold, unfold): the scan then runs on fold(x), the layout denoise_fn takes
+      and returns (e.g. `models.sampling.sample_layout`); x_T and the per-step noise are still
+      drawn in `shape` and folded, and the results are unfolded, so the samples equal the
+      unfolded run's to float rounding.
   Returns:
     x0_hat f32[*shape] (diffusion space), or (x0_hat, f32[S, *shape] trajectory, descending t)
     when return_trajectory.
@@ -515,6 +519,8 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
   b = shape[0]
   step_keys = jax.random.split(key_steps, num_steps)
   deterministic = isinstance(eta, (int, float)) and eta == 0
+  fold, unfold = layout if layout is not None else (lambda x: x, lambda x: x)
+  x_T = fold(x_T.astype(jnp.float32))
 
   def step(carry, inputs):
     x_t, _ = carry
@@ -522,12 +528,12 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     t_b = jnp.full((b,), t_i, jnp.int32)
     t_prev_b = jnp.full((b,), t_prev_i, jnp.int32)
     x0_hat = guided_x0(denoise_fn, x_t, t_b, guidance_weight).astype(jnp.float32)
-    noise = None if deterministic else jax.random.normal(key_i, shape, jnp.float32)
+    noise = None if deterministic else fold(jax.random.normal(key_i, shape, jnp.float32))
     x_prev = ddim_step(schedule, x_t, t_b, t_prev_b, x0_hat, eta=eta, noise=noise)
     return (x_prev, x0_hat), (x_t if return_trajectory else None)
 
   xs = (jnp.asarray(ts[::-1]), jnp.asarray(ts_prev[::-1]), step_keys)
-  (_, x0_hat), trajectory = jax.lax.scan(step, (x_T.astype(jnp.float32), jnp.zeros(shape, jnp.float32)), xs)
+  (_, x0_hat), trajectory = jax.lax.scan(step, (x_T, jnp.zeros_like(x_T)), xs)
   if return_trajectory:
-    return x0_hat, trajectory
-  return x0_hat
+    return unfold(x0_hat), jax.vmap(unfold)(trajectory)
+  return unfold(x0_hat)

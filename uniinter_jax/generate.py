@@ -29,7 +29,7 @@ from uniinter_jax import diffusion, heatmap
 from uniinter_jax.data import pipeline
 from uniinter_jax.data.sample import Sample
 from uniinter_jax.grid import Grid
-from uniinter_jax.models import Denoiser, make_denoise_fn
+from uniinter_jax.models import Denoiser, make_denoise_fn, sample_layout
 from uniinter_jax.text import TextFeatureCache
 from uniinter_jax.train import checkpoint as ckpt_lib
 from uniinter_jax.train import data as data_lib
@@ -153,9 +153,13 @@ class Generator:
       # One (condition, sample) pair as a batch of 1; vmapped over a chunk of pairs, so
       # every pair's noise comes from its own key whatever chunk it lands in.
       uiv = pipeline.sample_uiv(grid, arrays)[None]
-      fn = make_denoise_fn(model, variables, uiv, text[None], target_scale=setup.target_scale)
+      # Heatmaps: the scan runs in the Denoiser's folded layout (no per-step transposes).
+      folded = setup.model.representation == "heatmap"
+      fn = make_denoise_fn(model, variables, uiv, text[None], target_scale=setup.target_scale,
+                           channels_last=folded)
       x0 = diffusion.ddim_sample(fn, setup.schedule, self._x_shape(1), rng, num_steps=key[0], eta=key[1],
-                                 guidance_weight=key[2], spacing=key[3])
+                                 guidance_weight=key[2], spacing=key[3],
+                                 layout=sample_layout(model) if folded else None)
       if setup.model.representation == "heatmap":
         joints = heatmap.decode(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
       else:

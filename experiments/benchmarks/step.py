@@ -84,7 +84,7 @@ def ddim_program(setup, ddim_steps: int):
   import jax
   import jax.numpy as jnp
   from uniinter_jax import diffusion
-  from uniinter_jax.models import Denoiser, init_params, make_denoise_fn
+  from uniinter_jax.models import Denoiser, init_params, make_denoise_fn, sample_layout
   cfg = setup.model
   variables = init_params(cfg, jax.random.key(0))
   g = tuple(cfg.grid_shape)
@@ -93,8 +93,9 @@ def ddim_program(setup, ddim_steps: int):
   shape = (1, cfg.num_frames, cfg.num_joints) + g
 
   def sample(variables, uiv, text, key):
-    fn = make_denoise_fn(Denoiser(cfg), variables, uiv, text, target_scale=setup.target_scale)
-    return diffusion.ddim_sample(fn, setup.schedule, shape, key, num_steps=ddim_steps)
+    model = Denoiser(cfg)  # the sampler's own path (generate.Generator): the folded layout
+    fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True)
+    return diffusion.ddim_sample(fn, setup.schedule, shape, key, num_steps=ddim_steps, layout=sample_layout(model))
 
   t0 = time.perf_counter()
   compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()

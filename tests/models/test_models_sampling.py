@@ -8,7 +8,8 @@ import pytest
 
 from models_helpers import MICRO, make_inputs
 from uniinter_jax import diffusion as D
-from uniinter_jax.models import Denoiser, abstract_params, init_params, make_denoise_fn
+from uniinter_jax.models import (Denoiser, abstract_params, fold_motion, init_params, make_denoise_fn,
+                                 sample_layout)
 
 SCHED = D.make_schedule("cosine", 1000)
 
@@ -64,6 +65,53 @@ def test_text_only_unconditional_branch_keeps_the_uiv(micro_variables):
   np.testing.assert_allclose(out[0], 3.0 * cond[0], rtol=1e-5, atol=1e-8)
   np.testing.assert_allclose(out[1], 3.0 * text_dropped[1], rtol=1e-5, atol=1e-8)
   assert not np.allclose(out[1], 3.0 * cond[1])
+
+
+@pytest.mark.parametrize("hoist", [True, False])
+def test_channels_last_denoise_fn_is_the_folded_call(micro_variables, hoist):
+  """x_t and x0_hat in the folded layout: fold(the channel-first denoise_fn's output)."""
+  x_t, t, uiv, text = make_inputs(MICRO, 2)
+  model = Denoiser(MICRO)
+  keep = jnp.array([True, False])
+  plain = make_denoise_fn(model, micro_variables, uiv, text, target_scale=3.0, hoist=hoist)(x_t, t, keep)
+  folded = make_denoise_fn(model, micro_variables, uiv, text, target_scale=3.0, hoist=hoist,
+                           channels_last=True)(fold_motion(x_t), t, keep)
+  assert folded.shape == (2, 8, 8, 8, 2 * 4)
+  np.testing.assert_allclose(folded, fold_motion(plain), rtol=1e-5, atol=1e-8)
+  np.testing.assert_allclose(folded.sum(axis=(1, 2, 3)), 3.0, rtol=1e-5)
+
+
+def test_folded_ddim_scan_draws_the_same_samples(micro_variables):
+  """DDIM in the folded layout (eta > 0, guidance, trajectory) equals the channel-first scan:
+  the same noise, folded; only the order of float sums differs."""
+  _, _, uiv, text = make_inputs(MICRO, 2)
+  model = Denoiser(MICRO)
+  shape, key = (2, 2, 4, 8, 8, 8), jax.random.key(7)
+
+  @jax.jit
+  def run(variables):
+    kw = dict(num_steps=4, eta=1.0, guidance_weight=1.5, return_trajectory=True)
+    plain = D.ddim_sample(make_denoise_fn(model, variables, uiv, text, target_scale=40.0),
+                          SCHED, shape, key, **kw)
+    folded = D.ddim_sample(make_denoise_fn(model, variables, uiv, text, target_scale=40.0, channels_last=True),
+                           SCHED, shape, key, layout=sample_layout(model), **kw)
+    return plain, folded
+
+  (x0, traj), (x0_f, traj_f) = run(micro_variables)
+  assert x0_f.shape == shape and traj_f.shape == (4,) + shape
+  np.testing.assert_array_equal(traj_f[0], traj[0])  # x_T: the same draw, folded and unfolded
+  np.testing.assert_allclose(traj_f, traj, rtol=1e-4, atol=1e-5)
+  np.testing.assert_allclose(x0_f, x0, rtol=1e-4, atol=1e-5)
+  assert float(jnp.abs(x0).max()) > 1e-2  # a real sample, not zeros
+
+
+def test_channels_last_needs_the_heatmap_representation(micro_variables):
+  _, _, uiv, text = make_inputs(MICRO, 1)
+  regression = Denoiser(MICRO.replace(representation="regression"))
+  with pytest.raises(ValueError, match="channels_last=True needs representation='heatmap', got 'regression'"):
+    make_denoise_fn(regression, micro_variables, uiv, text, channels_last=True)
+  with pytest.raises(ValueError, match="sample_layout: needs representation='heatmap'"):
+    sample_layout(regression)
 
 
 def test_make_denoise_fn_rejects_unknown_conditions(micro_variables):

@@ -13,7 +13,7 @@ from uniinter_jax.models.conditioner import ConditionPyramid, fold_uiv
 from uniinter_jax.models.config import ModelConfig
 from uniinter_jax.models.embeddings import TimeTextEmbedding, sinusoidal_embedding
 from uniinter_jax.models.presets import PRESETS, get_preset, preset_names
-from uniinter_jax.models.sampling import make_denoise_fn
+from uniinter_jax.models.sampling import make_denoise_fn, sample_layout
 from uniinter_jax.models.unet import (Denoiser, abstract_params, count_params, fold_motion,
                                       init_params, input_shapes, unfold_motion, voxel_softmax)
 
@@ -21,6 +21,6 @@ __all__ = [
     "AttentionBlock", "ConditionPyramid", "Denoiser", "Downsample", "ModelConfig", "PRESETS",
     "ResBlock", "TimeTextEmbedding", "Upsample", "abstract_params", "attention",
     "chunked_attention", "count_params", "fold_motion", "fold_uiv", "get_preset", "init_params",
-    "input_shapes", "make_denoise_fn", "preset_names", "reference_attention",
+    "input_shapes", "make_denoise_fn", "preset_names", "reference_attention", "sample_layout",
     "sinusoidal_embedding", "unfold_motion", "voxel_softmax",
 ]

@@ -9,6 +9,12 @@ depend on neither x_t nor t, so a sampler needs them once per call, not once per
 condition) and `apply_with_conditioning` runs the Denoiser with them in place of its own
 pyramid and text projection (through `flax.linen.intercept_methods`: the parameter tree and
 the Denoiser's code are unchanged; the result is the one-shot call's, bit for bit).
+
+`make_denoise_fn(..., channels_last=True)` and `sample_layout` run the whole DDIM scan in the
+Denoiser's own folded layout [B, X, Y, Z, T*K]: the 389 MB transposes into and out of the
+U-Net, per denoiser call at 48^3, go (docs/benchmarks.md); the draws are the same (the noise
+is drawn in [B, T, K, X, Y, Z] and folded), so the samples are the unfolded run's to float
+rounding (tests/models/test_sampling_layout.py).
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ import jax.numpy as jnp
 from uniinter_jax import diffusion
 from uniinter_jax.models.conditioner import ConditionPyramid
 from uniinter_jax.models.embeddings import TimeTextEmbedding
-from uniinter_jax.models.unet import Denoiser
+from uniinter_jax.models.unet import Denoiser, fold_motion, unfold_motion
 
 DROPPABLE = ("uiv", "text")
 
@@ -101,8 +107,18 @@ def apply_with_conditioning(model: Denoiser, variables, x_t: jax.Array, t: jax.A
     return model.apply(variables, x_t, t, uiv_stub, text_stub, train=False, **kwargs)
 
 
+def sample_layout(model: Denoiser):
+  """(fold, unfold) for `diffusion.ddim_sample(..., layout=...)` with a heatmap Denoiser whose
+  denoise_fn has `channels_last=True`: f32[B, T, K, X, Y, Z] <-> f32[B, X, Y, Z, T * K]."""
+  cfg = model.config
+  if cfg.representation != "heatmap":
+    raise ValueError(f"sample_layout: needs representation='heatmap', got {cfg.representation!r}")
+  return fold_motion, lambda x: unfold_motion(x, cfg.num_frames, cfg.num_joints)
+
+
 def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array, *,
-                    target_scale: float = 1.0, drop: tuple[str, ...] = DROPPABLE, hoist: bool = True):
+                    target_scale: float = 1.0, drop: tuple[str, ...] = DROPPABLE, hoist: bool = True,
+                    channels_last: bool = False):
   """The sampler's denoise_fn for `model` with fixed conditions.
 
   Args:
@@ -116,6 +132,9 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
     hoist: compute the condition pyramid and the text projection here, once (for the
       conditional and the null condition), instead of inside every denoiser call (`conditioning`);
       False: the plain one-shot call per step (the reference).
+    channels_last: heatmap representation only: x_t and x0_hat in the Denoiser's folded
+      layout f32[B, X, Y, Z, T * K] (`fold_motion`), with no transpose inside the call (the
+      softmax runs over axes 1-3); use with `diffusion.ddim_sample(..., layout=sample_layout(model))`.
   Returns:
     denoise_fn(x_t f32[B, ...], t int32[B], keep bool[B]) -> x0_hat f32[B, ...], evaluated
     with train=False.
@@ -124,14 +143,22 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
   if unknown or not drop:
     raise ValueError(f"make_denoise_fn: drop must be a non-empty subset of {DROPPABLE}, got {drop!r}")
   heatmap = model.config.representation == "heatmap"
+  if channels_last and not heatmap:
+    raise ValueError("make_denoise_fn: channels_last=True needs representation='heatmap', "
+                     f"got {model.config.representation!r}")
+  kwargs = {"return_logits": True, "channels_last": True} if channels_last else {}
+
+  def finish(out):
+    if channels_last:  # logits [B, X, Y, Z, T*K] -> softmax over the voxels, per channel
+      out = jax.nn.softmax(out, axis=(1, 2, 3))
+    return diffusion.heatmap_to_diffusion(out, target_scale) if heatmap else out
 
   if not hoist:
     def denoise_fn(x_t, t, keep):
       keep_uiv = keep if "uiv" in drop else jnp.ones_like(keep)
       keep_text = keep if "text" in drop else jnp.ones_like(keep)
       u, txt = diffusion.mask_conditions(uiv, text, keep_uiv, keep_text)
-      out = model.apply(variables, x_t, t, u, txt, train=False)
-      return diffusion.heatmap_to_diffusion(out, target_scale) if heatmap else out
+      return finish(model.apply(variables, x_t, t, u, txt, train=False, **kwargs))
     return denoise_fn
 
   full = conditioning(model, variables, uiv, text)
@@ -143,7 +170,6 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
     def pick(a, b):
       return jnp.where(jnp.reshape(keep, (-1,) + (1,) * (a.ndim - 1)), a, b)
     cond = Conditioning(tuple(pick(a, b) for a, b in zip(full.pyramid, null.pyramid)), pick(full.text, null.text))
-    out = apply_with_conditioning(model, variables, x_t, t, cond, uiv.shape)
-    return diffusion.heatmap_to_diffusion(out, target_scale) if heatmap else out
+    return finish(apply_with_conditioning(model, variables, x_t, t, cond, uiv.shape, **kwargs))
 
   return denoise_fn
