@@ -104,13 +104,14 @@ def implementation(config, backend: str | None = None) -> dict:
   model = model_config(config)
   resolved = model.resolved(backend)
   out = {"backend": backend}
-  for k in ("conv_impl", "attention_impl", "attention_chunk_size"):
+  for k in ("conv_impl", "attention_impl", "attention_chunk_size", "attention_key_chunk_size"):
     out[k] = getattr(resolved, k)
     out[k + "_setting"] = getattr(model, k)
   out["loss_fused"] = fused_loss(config, backend)
   out["loss_fused_setting"] = config.loss.get("fused", False)
   out["num_microbatches"] = num_microbatches(config, resolved, backend)
   out["num_microbatches_setting"] = config.train.get("num_microbatches", 1)
+  out["xla_flags"] = os.environ.get("XLA_FLAGS", "")  # e.g. the entry points' defaults, experiments/_xla.py
   return out
 
 
@@ -203,7 +204,8 @@ def _text_kind(config) -> str:
 # ModelConfig fields that choose how the same function is computed (kernels, memory
 # strategy, compute precision), not what the parameters mean: a checkpoint restores under
 # any of their values.
-IMPLEMENTATION_FIELDS = ("dtype", "remat", "attention_impl", "attention_chunk_size", "conv_impl")
+IMPLEMENTATION_FIELDS = ("dtype", "remat", "attention_impl", "attention_chunk_size", "attention_key_chunk_size",
+                         "conv_impl")
 
 
 def fingerprint(config) -> dict:
