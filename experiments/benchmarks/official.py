@@ -113,6 +113,7 @@ def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -
   import jax
   from uniinter_jax.models import count_params
   from uniinter_jax.train import create_state, make_train_step
+  from uniinter_jax.train import memory as memory_lib
   from experiments.benchmarks import step as step_bench
   if case == "ddim":
     batch = 1
@@ -127,6 +128,7 @@ def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -
     t0 = time.perf_counter()
     compiled = fn.lower(state, b).compile()
     out["compile_s"] = time.perf_counter() - t0
+    memory_lib.release_free_heap()  # as the trainer does (uniinter_jax.train.loop)
     holder = {"state": state}
 
     def run():
@@ -134,6 +136,7 @@ def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -
       return float(jax.block_until_ready(metrics)["loss"])
   else:
     out["compile_s"], sample = step_bench.ddim_program(setup, ddim_steps)
+    memory_lib.release_free_heap()
 
     def run():
       return float(jax.block_until_ready(sample()).sum())

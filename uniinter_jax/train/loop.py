@@ -159,6 +159,7 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
       loader.close()
       raise
     compiled = plan.compiled
+    memory_lib.release_free_heap()  # the compiler's freed heap, before the step's buffers
     if plan.note:
       _say(plan.note)
       config = config.copy_and_resolve_references()
@@ -219,6 +220,9 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
           if jax.process_index() == 0:
             with open(os.path.join(workdir, "grad_shares.jsonl"), "a") as f:
               f.write(json.dumps(row) + "\n")
+        if compiled is None:  # compile now, then free the compiler's heap before the first run
+          p_step = compiled = p_step.lower(state, batch).compile()
+          memory_lib.release_free_heap()
         state, metrics = p_step(state, batch)
         step += 1
         n_log += 1

@@ -28,6 +28,22 @@ import numpy as np
 
 HEADROOM = 0.9  # fraction of the available memory the step may plan for
 
+
+def release_free_heap() -> bool:
+  """Give the C heap's free pages back to the operating system (glibc `malloc_trim(0)`).
+
+  XLA's compiler frees several GB when a large program is compiled (the paper_w16 step: the
+  resident set grows by 2.7 GB while compiling), but glibc keeps freed heap pages mapped, so
+  without this the step's own buffers come on top of them and the process peak is compile +
+  step. Call it after compiling, before the first run. Returns False where there is no glibc
+  (the call is skipped); it changes no result.
+  """
+  import ctypes
+  try:
+    return bool(ctypes.CDLL("libc.so.6").malloc_trim(0))
+  except (OSError, AttributeError):
+    return False
+
 _UNITS = {"": 1, "b": 1, "k": 1 << 10, "kb": 1 << 10, "kib": 1 << 10, "m": 1 << 20, "mb": 1 << 20,
           "mib": 1 << 20, "g": 1 << 30, "gb": 1 << 30, "gib": 1 << 30, "t": 1 << 40, "tb": 1 << 40, "tib": 1 << 40}
 
