@@ -55,7 +55,7 @@ def test_lists_are_normalised_to_tuples():
     (dict(attention_levels=(4,)), "attention_levels"),
     (dict(representation="points"), "representation"),
     (dict(dtype="float16"), "dtype"),
-    (dict(attention_impl="flash"), "attention_impl"),
+    (dict(attention_impl="ring"), "attention_impl"),
     (dict(num_frames=3), "num_frames \\* num_joints"),
     (dict(time_dim=7), "time_dim"),
     (dict(dropout=1.0), "dropout"),
