@@ -352,8 +352,11 @@ def _softmax_terms(logits, gx, gy, gz, vox, official):
   c_a = sum(p * index along vox[a]) / sum(p), the soft-argmax in voxel units.
 
   Its backward pass recomputes p from the logits and the log-sum-exp (the only residuals of
-  the logits' size are the logits themselves), and forms dlogits in two fused passes: the
-  reduction sum(p * dp) and p * (dp - sum(p * dp)).
+  the logits' size are the logits themselves) and forms dlogits = p * (dp - sum(p * dp)) in one
+  element-wise pass, with no reduction over the volume: of sum(p * dp), the soft-argmax part
+  sum(p * (index - c_a)) / sum(p) is zero (c_a is that weighted mean), and the rest,
+  2 g_sq sum(p * (p - T)) (+ g_ab sum(p * sign(p - T)) for the official variant), uses sums the
+  forward pass already formed.
   """
   return _softmax_terms_fwd(logits, gx, gy, gz, vox, official)[0]
 
@@ -371,11 +374,13 @@ def _softmax_terms_fwd(logits, gx, gy, gz, vox, official):
   ab = jnp.sum(jnp.abs(diff), axis=vox, keepdims=True) if official else jnp.zeros_like(sq)
   total = jnp.sum(p, axis=vox, keepdims=True)
   coords = tuple(jnp.sum(p * _vox_index(logits, vox, a), axis=vox, keepdims=True) / total for a in range(3))
-  return (sq, ab, coords), (logits, lse, gx, gy, gz, total, coords)
+  p_diff = jnp.sum(p * diff, axis=vox, keepdims=True)  # for the backward's sum(p * dp)
+  p_sign = jnp.sum(p * jnp.sign(diff), axis=vox, keepdims=True) if official else None
+  return (sq, ab, coords), (logits, lse, gx, gy, gz, total, coords, p_diff, p_sign)
 
 
 def _softmax_terms_bwd(vox, official, res, cts):
-  logits, lse, gx, gy, gz, total, coords = res
+  logits, lse, gx, gy, gz, total, coords, p_diff, p_sign = res
   g_sq, g_ab, g_coords = cts
   p = jnp.exp(logits - lse)
   diff = p - gx * gy * gz
@@ -385,7 +390,10 @@ def _softmax_terms_bwd(vox, official, res, cts):
   dp = d_rec
   for a in range(3):
     dp = dp + g_coords[a] * (_vox_index(logits, vox, a) - coords[a]) / total
-  dlogits = p * (dp - jnp.sum(p * dp, axis=vox, keepdims=True))
+  p_dp = 2.0 * g_sq * p_diff  # = sum(p * dp): the coordinate terms sum to zero
+  if official:
+    p_dp = p_dp + g_ab * p_sign
+  dlogits = p * (dp - p_dp)
   return (dlogits, _unbroadcast(-d_rec * gy * gz, gx.shape), _unbroadcast(-d_rec * gx * gz, gy.shape),
           _unbroadcast(-d_rec * gx * gy, gz.shape))
 
