@@ -14,7 +14,7 @@ the Denoiser's code are unchanged; the result is the one-shot call's, bit for bi
 Denoiser's own folded layout [B, X, Y, Z, T*K]: the 389 MB transposes into and out of the
 U-Net, per denoiser call at 48^3, go (docs/benchmarks.md); the draws are the same (the noise
 is drawn in [B, T, K, X, Y, Z] and folded), so the samples are the unfolded run's to float
-rounding (tests/models/test_sampling_layout.py).
+rounding (tests/models/test_models_sampling.py).
 """
 from __future__ import annotations
 
