@@ -6,8 +6,9 @@ library runs an op) and is a measured gain on this project's CPU (docs/benchmark
 
   --xla_cpu_experimental_ynn_fusion_type=-individual_dot
       Stand-alone matrix products run on XLA:CPU's Eigen GEMM instead of YNNPACK's: on the
-      880-channel convolutions' shapes 217-257 against 154-164 GFLOP/s; the other YNNPACK
-      fusions (element-wise, reductions) stay. CPU-only; other backends ignore it.
+      880-channel convolutions' forward shapes 253 and 217 against 164 and 154 GFLOP/s (the
+      weight-gradient shape 240 against 256); the paper_w16 step 15.6 -> 14.9 s. The other
+      YNNPACK fusions (element-wise, reductions) stay. CPU-only; other backends ignore it.
 
 A flag the user already set in XLA_FLAGS (any value) is left alone; UNIINTER_XLA_DEFAULTS=0
 turns the defaults off. Code that imports `uniinter_jax` as a library is not affected (the
