@@ -130,8 +130,12 @@ def test_config_rejects_unknown_conv_impl():
     get_preset("tiny", conv_impl="winograd")
 
 
-def _fused_noise(step, key_data, shape):
-  """The fused step's RngBitGenerator noise f32[B, *shape], drawn whole, block after block."""
+def _fused_noise(step, key_data, shape, rng="rbg"):
+  """The fused step's noise f32[B, *shape] (RngBitGenerator block after block, or the counter
+  hash drawn whole at once: `uniinter_jax.noise`)."""
+  if rng == "hash":
+    from uniinter_jax import noise
+    return jnp.stack([noise.hash_normal(kd[:2], shape) for kd in key_data])
   blocks = step._num_blocks(shape[0])
   return jnp.stack([jnp.concatenate([step._noise_block(kd, j, blocks, shape) for j in range(blocks)])
                     for kd in key_data])
@@ -153,21 +157,23 @@ def tiny_step_inputs():
   return setup, batch, params
 
 
-def test_fused_step_loss_matches_dense_with_the_same_draws(tiny_step_inputs, monkeypatch):
+@pytest.mark.parametrize("rng", ["rbg", "hash"])
+def test_fused_step_loss_matches_dense_with_the_same_draws(tiny_step_inputs, monkeypatch, rng):
   from uniinter_jax.train import step
   setup, batch, params = tiny_step_inputs
   cfg = setup.model
-  fused = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True))
+  fused = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True), noise_rng=rng)
+  dense = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=False))  # (auto is fused)
   key, ids = jax.random.key(5), jnp.arange(2, dtype=jnp.int32)
   loss_f, m_f = jax.jit(lambda p: step.loss_fn(p, fused, batch, key, ids))(params)
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
 
   def same_draws(key, ids, shape, num_steps, band, band_prob):  # the fused path's draws, unfolded
     t, key_data, u, v = step._scalar_draws(key, ids, num_steps, None, True, band, band_prob)
-    return t, unfold_motion(_fused_noise(step, key_data, folded), cfg.num_frames, cfg.num_joints), u, v
+    return t, unfold_motion(_fused_noise(step, key_data, folded, rng), cfg.num_frames, cfg.num_joints), u, v
 
   monkeypatch.setattr(step, "_per_sample_draws", same_draws)
-  loss_d, m_d = jax.jit(lambda p: step.loss_fn(p, setup, batch, key, ids))(params)
+  loss_d, m_d = jax.jit(lambda p: step.loss_fn(p, dense, batch, key, ids))(params)
   np.testing.assert_allclose(loss_f, loss_d, rtol=1e-5)
   for name in m_d:
     np.testing.assert_allclose(m_f[name], m_d[name], rtol=1e-4, atol=1e-7, err_msg=name)
@@ -269,7 +275,8 @@ def test_fused_terms_gradients_wrt_logits_and_factors(x64, variant, channels_las
   check_grads(f, (x,) + factors, order=1, modes=("rev",))
 
 
-def test_fused_x_t_equals_q_sample_of_the_rbg_draws(tiny_step_inputs):
+@pytest.mark.parametrize("rng", ["rbg", "hash"])
+def test_fused_x_t_equals_q_sample_of_the_draws(tiny_step_inputs, rng):
   """x_t built block by block in the fused step = q_sample of the same noise drawn whole."""
   from uniinter_jax import diffusion
   from uniinter_jax.train import step
@@ -280,9 +287,10 @@ def test_fused_x_t_equals_q_sample_of_the_rbg_draws(tiny_step_inputs):
   key, ids = jax.random.key(7), jnp.arange(2, dtype=jnp.int32)
   n = setup.schedule.num_steps
   t, key_data, _, _ = step._scalar_draws(key, ids, n, None, True)
-  x_t = jax.jit(lambda f, t, kd: step._fused_x_t(setup.schedule, f, t, kd, setup.target_scale))(factors, t, key_data)
+  x_t = jax.jit(lambda f, t, kd: step._fused_x_t(setup.schedule, f, t, kd, setup.target_scale, rng))(
+      factors, t, key_data)
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
-  noise = _fused_noise(step, key_data, folded)
+  noise = _fused_noise(step, key_data, folded, rng)
   x0 = diffusion.heatmap_to_diffusion(heatmap.outer3_folded(*factors), setup.target_scale)
   t_dense = step._per_sample_draws(key, ids, folded, n)[0]
   np.testing.assert_array_equal(t, t_dense)  # both paths draw the same diffusion steps
@@ -290,4 +298,5 @@ def test_fused_x_t_equals_q_sample_of_the_rbg_draws(tiny_step_inputs):
   assert step._num_blocks(cfg.grid_shape[0]) > 1  # the blocked path is what ran
   half = cfg.grid_shape[0] // step._num_blocks(cfg.grid_shape[0])
   assert not np.allclose(noise[:, :half], noise[:, half:2 * half])  # blocks draw different noise
+  assert not np.allclose(noise[0], noise[1])  # and so do the samples
   assert abs(float(jnp.mean(noise))) < 0.01 and abs(float(jnp.std(noise)) - 1.0) < 0.01

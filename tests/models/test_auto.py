@@ -107,6 +107,7 @@ def test_auto_training_loss_equals_explicit_and_faithful():
   assert auto.model != faithful.model and auto.loss != faithful.loss
   impl = implementation(c_auto)
   assert impl["backend"] == jax.default_backend() and impl["loss_fused"] is True
+  assert impl["noise_rng"] == auto.noise_rng == ("hash" if jax.default_backend() == "cpu" else "rbg")
   assert {k: impl[k] for k in choices} == choices and impl["num_microbatches"] == 1  # 8^3 volumes are small
   loader, _ = data_lib.make_loader(c_auto, batch_size=2)
   host = next(loader)
@@ -156,3 +157,17 @@ def test_num_microbatches_auto():
     c.train.num_microbatches = bad
     with pytest.raises(ValueError, match="config.train.num_microbatches: expected an int >= 1 or 'auto'"):
       num_microbatches(c)
+
+
+def test_noise_rng_resolves_by_backend_and_rejects_unknown_values():
+  from uniinter_jax.train.setup import noise_rng
+  c = small_config()
+  assert c.diffusion.noise_rng == "auto"
+  assert noise_rng(c, "cpu") == "hash" and noise_rng(c, "gpu") == "rbg" and noise_rng(c, "tpu") == "rbg"
+  c.diffusion.noise_rng = "rbg"
+  assert noise_rng(c, "cpu") == "rbg"
+  del c.diffusion["noise_rng"]  # a config written before the field: the old generator
+  assert noise_rng(c, "cpu") == "rbg"
+  c.diffusion.noise_rng = "philox"
+  with pytest.raises(ValueError, match="config.diffusion.noise_rng: expected 'auto', 'rbg' or 'hash', got 'philox'"):
+    noise_rng(c, "cpu")

@@ -193,7 +193,7 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
 
   impl["num_microbatches"] = int(config.train.num_microbatches)
   _say("implementation (backend {backend}; 'auto' resolved): conv {conv_impl}, attention {attention_impl} "
-       "(query blocks {attention_chunk_size}, key blocks {attention_key_chunk_size}), fused loss {loss_fused}, micro-batches {num_microbatches}".format(**impl))
+       "(query blocks {attention_chunk_size}, key blocks {attention_key_chunk_size}), fused loss {loss_fused}, noise {noise_rng}, micro-batches {num_microbatches}".format(**impl))
   if jax.process_index() == 0:
     with open(os.path.join(workdir, "implementation.json"), "w") as f:
       json.dump(impl, f, indent=2)

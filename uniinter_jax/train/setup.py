@@ -73,6 +73,26 @@ def fused_loss(config, backend: str | None = None) -> bool:
   return True if value == AUTO else value
 
 
+NOISE_RNGS = ("rbg", "hash")
+
+
+def noise_rng(config, backend: str | None = None) -> str:
+  """config.diffusion.noise_rng resolved: the fused step's noise generator (`step._fused_x_t`).
+  'auto' -> 'hash' on CPU (`uniinter_jax.noise`: XLA:CPU draws RngBitGenerator's bits at about
+  10 ns a value, the hash in well under 1 ns), 'rbg' on accelerators. A missing field means
+  'rbg' (configs written before it existed)."""
+  value = config.diffusion.get("noise_rng", "rbg")
+  v = value.strip().lower() if isinstance(value, str) else value
+  if v == AUTO:
+    if backend is None:
+      import jax
+      backend = jax.default_backend()
+    return "hash" if backend == "cpu" else "rbg"
+  if v not in NOISE_RNGS:
+    raise ValueError(f"config.diffusion.noise_rng: expected 'auto', 'rbg' or 'hash', got {value!r}")
+  return v
+
+
 def num_microbatches(config, model: ModelConfig | None = None, backend: str | None = None) -> int:
   """config.train.num_microbatches resolved: an int >= 1 as given; 'auto' -> on CPU, the
   global batch size (one sample at a time) when one sample's motion volume is at least
@@ -109,6 +129,8 @@ def implementation(config, backend: str | None = None) -> dict:
     out[k + "_setting"] = getattr(model, k)
   out["loss_fused"] = fused_loss(config, backend)
   out["loss_fused_setting"] = config.loss.get("fused", False)
+  out["noise_rng"] = noise_rng(config, backend)
+  out["noise_rng_setting"] = config.diffusion.get("noise_rng", "rbg")
   out["num_microbatches"] = num_microbatches(config, resolved, backend)
   out["num_microbatches_setting"] = config.train.get("num_microbatches", 1)
   out["xla_flags"] = os.environ.get("XLA_FLAGS", "")  # e.g. the entry points' defaults, experiments/_xla.py
@@ -174,6 +196,7 @@ class Setup:
   ema_decay: float
   timestep_band: tuple[int, int] | None = None  # (lo, hi): `diffusion.draw_timesteps`
   timestep_band_prob: float = 0.0  # official: 0 (t ~ U{1, N - 1})
+  noise_rng: str = "rbg"  # the fused step's noise generator: `noise_rng`
 
   @classmethod
   def from_config(cls, config) -> "Setup":
@@ -193,7 +216,8 @@ class Setup:
                sigma=float(d.sigma), heatmap_eps=float(d.heatmap_eps), target_scale=scale,
                p_drop_uiv=float(d.p_drop_uiv), p_drop_text=float(d.p_drop_text),
                ema_decay=float(config.optim.ema_decay),
-               timestep_band=band if band_prob > 0 else None, timestep_band_prob=band_prob)
+               timestep_band=band if band_prob > 0 else None, timestep_band_prob=band_prob,
+               noise_rng=noise_rng(config))
 
 
 def _text_kind(config) -> str:

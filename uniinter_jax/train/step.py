@@ -18,6 +18,7 @@ update whether it runs as one jit program, sharded over devices, or split under
 """
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import jax
@@ -25,6 +26,7 @@ import jax.numpy as jnp
 import optax
 
 from uniinter_jax import diffusion, heatmap, losses
+from uniinter_jax import noise as noise_lib
 from uniinter_jax.data import pipeline
 from uniinter_jax.models import Denoiser
 from uniinter_jax.train.setup import Setup
@@ -74,14 +76,22 @@ def _num_blocks(n: int, max_block: int = 12) -> int:
   return min(d for d in range(1, n + 1) if n % d == 0 and n // d <= max_block)
 
 
-def _noise_block(key_data, j, blocks: int, shape) -> jax.Array:
-  """Block j (of `blocks` along axis 0) of a sample's RngBitGenerator noise of `shape`."""
+def _noise_block(key_data, j, blocks: int, shape, rng: str = "rbg") -> jax.Array:
+  """Block j (of `blocks` along axis 0) of a sample's noise of `shape` from its key data
+  u32[4]. rng "rbg": RngBitGenerator, a key per block; "hash": `noise.hash_normal` of the
+  first two words at the block's offset, so the blocks are the volume drawn whole."""
+  block = (shape[0] // blocks,) + tuple(shape[1:])
+  if rng == "hash":
+    return noise_lib.hash_normal(key_data[:2], block, offset=j * math.prod(block))
+  if rng != "rbg":
+    raise ValueError(f"rng: expected 'rbg' or 'hash', got {rng!r}")
   key = jax.random.fold_in(jax.random.wrap_key_data(key_data, impl="rbg"), j)
-  return jax.random.normal(key, (shape[0] // blocks,) + tuple(shape[1:]), jnp.float32)
+  return jax.random.normal(key, block, jnp.float32)
 
 
-def _fused_x_t(schedule, factors, t, key_data, target_scale: float) -> jax.Array:
-  """x_t f32[B, X, Y, Z, T*K] of the fused path, from the target's factors and the noise keys.
+def _fused_x_t(schedule, factors, t, key_data, target_scale: float, rng: str = "rbg") -> jax.Array:
+  """x_t f32[B, X, Y, Z, T*K] of the fused path, from the target's factors and the noise keys
+  (`rng`: the noise generator, `_noise_block`).
 
   Built block by block along X in a lax.map per sample: x0 (a broadcast of the factors) and
   the noise (`_noise_block`) of a block exist only inside the loop body, and the loop's
@@ -100,7 +110,7 @@ def _fused_x_t(schedule, factors, t, key_data, target_scale: float) -> jax.Array
     def block(j):
       x0 = diffusion.heatmap_to_diffusion(
           heatmap.outer3_folded(jnp.take(fxi, j, axis=2)[None], fy[i:i + 1], fz[i:i + 1]), target_scale)
-      return diffusion.q_sample(schedule, x0, t[i:i + 1], _noise_block(key_data[i], j, blocks, shape)[None])[0]
+      return diffusion.q_sample(schedule, x0, t[i:i + 1], _noise_block(key_data[i], j, blocks, shape, rng)[None])[0]
 
     return jax.lax.map(block, jnp.arange(blocks)).reshape(shape)
 
@@ -121,8 +131,8 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
   fused = cfg.representation == "heatmap" and setup.loss.fused
   if fused:
     # Channels-last from the start: x_t is formed block by block in the denoiser's folded layout
-    # [B, X, Y, Z, T*K] from the target's factors and RngBitGenerator noise (`_fused_x_t`;
-    # other draws than the dense path's, same distribution).
+    # [B, X, Y, Z, T*K] from the target's factors and RngBitGenerator or counter-hash noise
+    # (`_fused_x_t`, `setup.noise_rng`; other draws than the dense path's, same distribution).
     factors = heatmap.gaussian_factors(joints, grid, setup.sigma, eps=setup.heatmap_eps)
     target_hm = None
   elif cfg.representation == "heatmap":
@@ -136,7 +146,7 @@ def loss_fn(params, setup: Setup, batch: dict, key: jax.Array, ids: jax.Array, *
   if fused:
     t, key_data, u_uiv, u_text = _scalar_draws(key, ids, setup.schedule.num_steps, None, True,
                                                  setup.timestep_band, setup.timestep_band_prob)
-    x_t = _fused_x_t(setup.schedule, factors, t, key_data, setup.target_scale)
+    x_t = _fused_x_t(setup.schedule, factors, t, key_data, setup.target_scale, setup.noise_rng)
   else:
     t, noise, u_uiv, u_text = _per_sample_draws(key, ids, x0.shape[1:], setup.schedule.num_steps,
                                                  setup.timestep_band, setup.timestep_band_prob)

@@ -1,0 +1,76 @@
+"""Counter-hash Gaussian noise: fast i.i.d. N(0, 1) draws for the fused training step on CPU.
+
+XLA:CPU draws RngBitGenerator's (Philox) and threefry's bits at about 10-20 ns a value, and
+the paper_w16 step needs 2 x 97 M noise values; a keyed integer hash of the element's index
+runs as one vectorised element-wise fusion, about 20x faster. Each value is
+
+  bits = mix32(mix32(mix32(index + k0) ^ k1) + k0),
+                                          mix32 = Wellons' "lowbias32" (a bijection of u32
+                                          with near-ideal avalanche),
+  normal = sqrt(2) * erf_inv(u),          u = jax.random.normal's own uniform of those bits,
+
+so for a fixed key (k0, k1) the bits of up to 2^32 indices are distinct words, and two keys
+differ in every value after a full avalanche (the last round's k0 keeps the stream of
+(k0 + d, k1) from being the stream of (k0, k1) shifted by d). `offset` starts the index
+elsewhere, so a volume drawn block by block is the volume drawn whole. The stream is a statistical
+generator, not a cryptographic one (like PyTorch's mt19937 CPU randn); it is drawn only
+where the fused step's own draws are implementation-defined already (docs/deviations.md).
+
+All functions are pure and jit / vmap friendly.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_M1 = np.uint32(0x21F0AAAD)
+_M2 = np.uint32(0x735A2D97)
+
+
+def mix32(x: jax.Array) -> jax.Array:
+  """Wellons' lowbias32 of u32 x (element-wise): a bijection of the 32-bit words."""
+  x = jnp.asarray(x, jnp.uint32)
+  x = x ^ (x >> 16)
+  x = x * _M1
+  x = x ^ (x >> 15)
+  x = x * _M2
+  return x ^ (x >> 15)
+
+
+def _index(shape, offset) -> jax.Array:
+  """u32[shape]: offset + each element's row-major position (mod 2^32)."""
+  n = math.prod(shape)
+  if n > 2 ** 32:
+    raise ValueError(f"shape: expected at most 2**32 elements per key, got {tuple(shape)} ({n})")
+  return jax.lax.iota(jnp.uint32, n).reshape(shape) + jnp.asarray(offset, jnp.uint32)
+
+
+def hash_bits(key: jax.Array, shape, offset=0) -> jax.Array:
+  """u32[shape] of `key` u32[2] at indices offset + row-major position:
+  mix32(mix32(mix32(index + key[0]) ^ key[1]) + key[0]). `offset`: an int or a u32 scalar
+  (traced is fine)."""
+  key = jnp.asarray(key)
+  if key.shape != (2,) or key.dtype != jnp.uint32:
+    raise ValueError(f"key: expected uint32[2], got {key.dtype}{list(key.shape)}")
+  return mix32(mix32(mix32(_index(tuple(shape), offset) + key[0]) ^ key[1]) + key[0])
+
+
+def normal_from_bits(bits: jax.Array) -> jax.Array:
+  """f32 N(0, 1) from u32 bits by `jax.random.normal`'s own transform (the top 23 bits as a
+  uniform on [nextafter(-1, 0), 1), then sqrt(2) * erf_inv): given the bits `jax.random.bits`
+  draws for a key, it returns `jax.random.normal` of that key exactly."""
+  if bits.dtype != jnp.uint32:
+    raise ValueError(f"bits: expected uint32, got {bits.dtype}")
+  lo = np.nextafter(np.float32(-1.0), np.float32(0.0))
+  one = np.array(1.0, np.float32).view(np.uint32)
+  u = jax.lax.bitcast_convert_type((bits >> 9) | one, jnp.float32) - np.float32(1.0)
+  u = jnp.maximum(lo, u * (np.float32(1.0) - lo) + lo)
+  return np.float32(np.sqrt(2)) * jax.lax.erf_inv(u)
+
+
+def hash_normal(key: jax.Array, shape, offset=0) -> jax.Array:
+  """f32[shape] i.i.d. N(0, 1) of `key` u32[2] (`hash_bits`, then `normal_from_bits`)."""
+  return normal_from_bits(hash_bits(key, shape, offset))
