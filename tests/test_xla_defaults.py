@@ -34,3 +34,61 @@ def test_entry_points_start_jax_with_the_flags():
   assert out.returncode == 0, out.stderr
   lines = out.stdout.split()
   assert lines[0] == FLAG and float(lines[1]) == 64.0
+
+
+# ------------------------------------------------------------------ huge pages (experiments._glibc)
+from experiments import _glibc  # noqa: E402
+
+
+def _glibc_child(extra_env=None, args=("-m", "experiments._env")):
+  """What `python ARGS` reports about its GLIBC_TUNABLES, and the pid the parent started."""
+  import json
+  env = {k: v for k, v in os.environ.items()
+         if k not in ("GLIBC_TUNABLES", _glibc.OPT_OUT, _glibc._MARK)}
+  env.update(extra_env or {})
+  p = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                       stderr=subprocess.PIPE, text=True)
+  out, err = p.communicate(timeout=120)
+  assert p.returncode == 0, err
+  return json.loads(out.strip().splitlines()[-1]), p.pid
+
+
+def test_entry_module_reads_the_command_line():
+  py = sys.executable
+  assert _glibc.entry_module([py, "-m", "experiments.train", "--config=hoi"]) == "experiments.train"
+  assert _glibc.entry_module([py, "-u", "-X", "importtime", "-W", "ignore", "-m", "experiments.probe"]) \
+      == "experiments.probe"
+  assert _glibc.entry_module([py, "-mexperiments.sample"]) == "experiments.sample"
+  assert _glibc.entry_module([py, "script.py", "-m", "experiments.train"]) is None
+  assert _glibc.entry_module([py, "-c", "import experiments", "-m", "x"]) is None
+  assert _glibc.entry_module([py]) is None
+
+
+def test_wanted_respects_the_user_and_the_opt_out():
+  assert not _glibc.wanted({"GLIBC_TUNABLES": "glibc.malloc.hugetlb=0"})
+  assert not _glibc.wanted({_glibc.OPT_OUT: "0"})
+  assert not _glibc.wanted({_glibc._MARK: "1"})  # never twice
+  supported = _glibc.wanted({})
+  assert supported == (sys.platform.startswith("linux") and _glibc._glibc_at_least(2, 35)
+                       and _glibc.thp_mode() == "madvise")
+
+
+def test_entry_points_reexecute_once_with_huge_pages():
+  """`python -m experiments.<module>` runs with the tunable where the machine supports it, in
+  the same process (execve: the pid the parent started); otherwise it runs unchanged."""
+  supported = _glibc.wanted({})
+  info, pid = _glibc_child({"GLIBC_TUNABLES": "glibc.malloc.arena_max=4"})
+  assert info["pid"] == pid
+  if supported:
+    assert info["reexecuted"] and info["GLIBC_TUNABLES"] == f"glibc.malloc.arena_max=4:{_glibc.TUNABLE}"
+  else:
+    assert not info["reexecuted"] and info["GLIBC_TUNABLES"] == "glibc.malloc.arena_max=4"
+  mine, _ = _glibc_child({"GLIBC_TUNABLES": "glibc.malloc.hugetlb=0"})  # the user's value wins
+  assert not mine["reexecuted"] and mine["GLIBC_TUNABLES"] == "glibc.malloc.hugetlb=0"
+  off, _ = _glibc_child({_glibc.OPT_OUT: "0"})
+  assert not off["reexecuted"] and off["GLIBC_TUNABLES"] == ""
+  # not an entry point: `python -c` importing the package is left alone
+  code = ("import experiments, json, os; print(json.dumps({'GLIBC_TUNABLES': os.environ.get('GLIBC_TUNABLES', ''), "
+          "'pid': os.getpid(), 'reexecuted': False}))")
+  lib, _ = _glibc_child(args=("-c", code))
+  assert lib["GLIBC_TUNABLES"] == ""

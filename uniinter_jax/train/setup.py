@@ -134,6 +134,7 @@ def implementation(config, backend: str | None = None) -> dict:
   out["num_microbatches"] = num_microbatches(config, resolved, backend)
   out["num_microbatches_setting"] = config.train.get("num_microbatches", 1)
   out["xla_flags"] = os.environ.get("XLA_FLAGS", "")  # e.g. the entry points' defaults, experiments/_xla.py
+  out["glibc_tunables"] = os.environ.get("GLIBC_TUNABLES", "")  # huge pages: experiments/_glibc.py
   return out
 
 
