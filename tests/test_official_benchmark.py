@@ -167,7 +167,12 @@ def test_official_command_on_a_stand_in(tmp_path):
   order = [(r["round"], r["case"], r["side"]) for r in records]
   assert order == [(0, c, s) for c in ("step", "ddim") for s in ("official", "ours")]
   assert len({r["pid"] for r in records}) == len(records)
+  # both sides run in the parent's environment: the huge-page tunable where the machine takes it
+  from experiments import _glibc
+  assert (_glibc.TUNABLE in data["meta"]["glibc_tunables"]) == _glibc.wanted(
+      {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"})
   for r in records:
+    assert r["glibc_tunables"] == data["meta"]["glibc_tunables"], r
     assert r["maxrss_bytes"] > 50e6 and r["median_s"] > 0 and r["load_before"]
     if r["side"] == "official":
       # the width hook built base_channel = cond_out_channel = 16, not the stand-in's 128

@@ -164,6 +164,7 @@ def main(argv=None) -> int:
   models, train, utils, configs = load_official(a.src)
   model = make_model(models, a.width, a.frames)
   out = {"side": "official", "case": a.case, "torch": torch.__version__, "threads": torch.get_num_threads(),
+         "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
          "params": int(sum(q.numel() for q in model.parameters())), "model": type(model).__name__}
   joints = 22
   times = []

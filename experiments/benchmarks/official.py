@@ -119,6 +119,7 @@ def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -
     batch = 1
   setup, config, impl = build(scale, batch)
   out = {"side": "ours", "case": case, "batch": batch, "jax": jax.__version__, "backend": jax.default_backend(),
+         "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
          "implementation": impl}
   if case == "step":
     state = jax.jit(lambda: create_state(setup, 0))()
@@ -183,7 +184,8 @@ def summarise(results: list[dict]) -> dict:
 def markdown(summary: dict, meta: dict) -> str:
   lines = [f"official benchmark ({meta['date']}, scale {meta['scale']}, {meta['rounds']} round(s) alternating "
            f"official / ours in fresh processes; load average {meta['load_before']} before, {meta['load_after']} after; "
-           f"official: torch {meta.get('torch', '?')}, {meta.get('threads', '?')} threads; ours: jax {meta.get('jax', '?')})",
+           f"official: torch {meta.get('torch', '?')}, {meta.get('threads', '?')} threads; ours: jax {meta.get('jax', '?')}; "
+           f"both: GLIBC_TUNABLES={meta.get('glibc_tunables') or '(none)'})",
            "| case | official median (min) | ours median (min) | time ratio (median) | official peak RSS | ours peak RSS "
            "| peak ratio | our compile |",
            "|---|---|---|---|---|---|---|---|"]
@@ -229,7 +231,10 @@ def main(argv=None) -> int:
       p.error(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(a, name)}")
   _, _, frames, grid, width = SCALES[a.scale]
   meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "scale": a.scale,
-          "rounds": a.rounds, "batch": a.batch, "load_before": _loadavg(), "cpus": os.cpu_count()}
+          "rounds": a.rounds, "batch": a.batch, "load_before": _loadavg(), "cpus": os.cpu_count(),
+          # both sides' workers inherit this process's environment (e.g. the huge-page tunable of
+          # experiments/_glibc.py; UNIINTER_MALLOC_DEFAULTS=0 runs both without it)
+          "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""), "xla_flags": os.environ.get("XLA_FLAGS", "")}
   common = ["--steps", str(a.steps), "--batch", str(a.batch), "--ddim-steps", str(a.ddim_steps)]
   results = []
   for r in range(a.rounds):
