@@ -81,7 +81,7 @@ def _snr_rows(gen):
 
 
 def _steps() -> list:
-  """The checkpoint steps `--checkpoints` asks for in `workdir` ([None]: the latest)."""
+  """The checkpoint steps `--checkpoints` asks for ([None]: each run's latest)."""
   if not _CKPTS.value:
     return [None]
   try:
@@ -98,7 +98,7 @@ def _tasks(gen) -> list:
   wrong = [t for t in _TASKS.value if t not in have]
   if wrong:
     raise ValueError(f"--tasks: expected a subset of the run's probe tasks {','.join(have)}, got "
-                          f"{','.join(_TASKS.value)}")
+                     f"{','.join(_TASKS.value)}")
   return list(_TASKS.value)
 
 
@@ -154,9 +154,9 @@ def _probe_checkpoint(gen, workdir: str, key) -> dict:
     line = (f"{os.path.basename(workdir)} step {gen.step} {task}: modes {np.round(p['fractions'], 2).tolist()} "
             f"(min {p['min_fraction']:.2f}; {p['modes'][0]} per condition {first}), diversity "
             f"{p['sample_diversity_cm']:.1f} cm vs data {p['data_diversity_cm']:.1f}")
-    if "teacher_forced" in row:
-      line += (f", teacher-forced t=1 {row['teacher_forced'][1]['voxels']:.3f} vox, "
-               f"t=10 {row['teacher_forced'][10]['voxels']:.3f} vox")
+    for t in (1, 10):
+      if t in row.get("teacher_forced", {}):
+        line += f", teacher-forced t={t} {row['teacher_forced'][t]['voxels']:.3f} vox"
     print(f"{line} ({row['wall_s']:.0f} s)", flush=True)
   return out
 
