@@ -4,12 +4,11 @@ XLA:CPU draws RngBitGenerator's (Philox) and threefry's bits at about 10-20 ns a
 the paper_w16 step needs 2 x 97 M noise values; a keyed integer hash of the element's index
 runs as one vectorised element-wise fusion, about 20x faster. Each value is
 
-  bits = mix32(mix32(mix32(index + k0) ^ k1) + k0),
-                                          mix32 = Wellons' "lowbias32" (a bijection of u32
-                                          with near-ideal avalanche),
-  normal = sqrt(2) * erf_inv(u),          u = jax.random.normal's own uniform of those bits,
+  bits   = mix32(mix32(mix32(index + k0) ^ k1) + k0)
+  normal = sqrt(2) * erf_inv(u(bits))
 
-so for a fixed key (k0, k1) the bits of up to 2^32 indices are distinct words, and two keys
+with mix32 Wellons' "lowbias32" (a bijection of u32 with near-ideal avalanche) and u
+`jax.random.normal`'s own uniform of the bits (`normal_from_bits`). So for a fixed key (k0, k1) the bits of up to 2^32 indices are distinct words, and two keys
 differ in every value after a full avalanche (the last round's k0 keeps the stream of
 (k0 + d, k1) from being the stream of (k0, k1) shifted by d). `offset` starts the index
 elsewhere, so a volume drawn block by block is the volume drawn whole. The stream is a statistical
