@@ -292,6 +292,33 @@ def test_ddim_same_key_same_sample_and_eta_uses_key(cosine):
   np.testing.assert_array_equal(s0, s3)  # eta = 0 and x_T given: the key is unused
 
 
+def test_ddim_hash_noise_is_keyed_standard_normal_and_named(cosine):
+  """noise_rng="hash": x_T and the eta noise from the key's counter-hash stream."""
+  def fn(x_t, t, keep):
+    return 0.5 * x_t * (t[:, None] / 1000.0)
+
+  def sample(k, eta, rng="hash"):
+    return D.ddim_sample(fn, cosine, (4, 5000), k, num_steps=5, eta=eta, noise_rng=rng, return_trajectory=True)
+
+  (a, traj), (b, _) = sample(jax.random.key(0), 1.0), sample(jax.random.key(0), 1.0)
+  np.testing.assert_array_equal(a, b)
+  x_T = np.asarray(traj[0])
+  assert abs(x_T.mean()) < 0.01 and abs(x_T.std() - 1.0) < 0.01  # 20,000 N(0, 1) values: sd 0.007
+  assert abs(np.corrcoef(x_T[0], x_T[1])[0, 1]) < 0.05  # rows are not copies
+  (c, traj_c) = sample(jax.random.key(1), 1.0)
+  assert not np.allclose(traj_c[0], traj[0]) and not np.allclose(c, a)
+  x_T_jax = sample(jax.random.key(0), 1.0, "jax")[1][0]
+  assert not np.allclose(x_T_jax, x_T)  # a different stream from jax.random's
+  # eta > 0 draws per-step noise from the key: the same x_T, other step noise
+  e1 = D.ddim_sample(fn, cosine, (4, 50), jax.random.key(0), num_steps=5, eta=1.0, noise_rng="hash",
+                     x_T=traj[0][:, :50])
+  e0 = D.ddim_sample(fn, cosine, (4, 50), jax.random.key(0), num_steps=5, eta=0.0, noise_rng="hash",
+                     x_T=traj[0][:, :50])
+  assert not np.allclose(e1, e0)
+  with pytest.raises(ValueError, match="noise_rng must be 'jax' or 'hash', got 'philox'"):
+    D.ddim_sample(fn, cosine, (2, 3), jax.random.key(0), noise_rng="philox")
+
+
 def test_ddim_step_general_eta_matches_formula(cosine):
   x_t = jax.random.normal(jax.random.key(0), (2, 3))
   x0 = jax.random.normal(jax.random.key(1), (2, 3))

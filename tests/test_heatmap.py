@@ -130,3 +130,46 @@ class DecodeTest(chex.TestCase):
       check_grads(lambda x: heatmap.decode_logits(x, grid), (logits,), order=2, modes=("fwd", "rev"))
       j = jnp.asarray([[0.1, -0.2, 0.3]], jnp.float64)
       check_grads(lambda x: heatmap.gaussian_heatmap(x, grid), (j,), order=1, modes=("rev",))
+
+
+class ChannelsLastDecodeTest(chex.TestCase):
+
+  @chex.variants(with_jit=True, without_jit=True)
+  def test_equals_decode_of_the_channel_first_volumes(self):
+    grid = Grid((6, 5, 4), (0.3, 0.15, 0.2), (-1.0, 0.0, 0.5))  # unequal sides: axes not swapped
+    logits = jax.random.normal(jax.random.PRNGKey(3), (2, 3, 6, 5, 4)) * 2.0  # [B, C, X, Y, Z]
+    p = heatmap.softmax_volume(logits)
+    cl = jnp.moveaxis(p, 1, -1)  # [B, X, Y, Z, C]
+    got = self.variant(lambda v: heatmap.decode_channels_last(v, grid))(cl)
+    assert got.shape == (2, 3, 3)
+    np.testing.assert_allclose(got, heatmap.decode(p, grid), atol=1e-5)
+    np.testing.assert_allclose(heatmap.expected_voxel_channels_last(7 * cl), heatmap.expected_voxel(p), atol=1e-5)
+    np.testing.assert_allclose(heatmap.expected_voxel_channels_last(7 * cl, normalize=False),
+                               heatmap.expected_voxel(7 * p, normalize=False), rtol=1e-5, atol=1e-5)
+
+  def test_one_voxel_and_the_paper_folded_layout(self):
+    grid = Grid((4, 3, 2), (1.0, 2.0, 0.5), (-1.0, 0.0, 10.0))
+    v = np.zeros((4, 3, 2, 2), np.float32)
+    v[0, 0, 0, 0], v[3, 2, 1, 0] = 0.25, 0.75  # channel 0: expected index (2.25, 1.5, 0.75)
+    v[1, 2, 0, 1] = 1.0  # channel 1: voxel (1, 2, 0)
+    np.testing.assert_allclose(heatmap.decode_channels_last(v, grid), [[1.25, 3.0, 10.375], [0.0, 4.0, 10.0]],
+                               atol=1e-6)
+    # The Denoiser's folded layout on the paper grid (C = T * K), against the unfolded decode.
+    grid = Grid.paper()
+    joints = interior_joints(grid, np.random.default_rng(1), 6, margin=9.0).reshape(1, 2, 3, 3)  # [B, T, K, 3]
+    h = heatmap.gaussian_heatmap(joints, grid)  # [1, 2, 3, 48, 48, 48]
+    folded = jnp.transpose(h, (0, 3, 4, 5, 1, 2)).reshape(1, 48, 48, 48, 6)
+    got = heatmap.decode_channels_last(folded, grid).reshape(1, 2, 3, 3)
+    np.testing.assert_allclose(got, heatmap.decode(h, grid), atol=1e-4)
+
+  def test_gradients_and_bad_input(self):
+    with jax.enable_x64(True):
+      grid = Grid.like_paper(4)
+      v = jax.nn.softmax(jax.random.normal(jax.random.PRNGKey(4), (64, 2), jnp.float64), 0).reshape(4, 4, 4, 2)
+      check_grads(lambda x: heatmap.decode_channels_last(x, grid), (v,), order=2, modes=("fwd", "rev"))
+    with self.assertRaisesRegex(ValueError, r"volume: expected shape \[\.\.\., 4, 4, 4, \*\], got \(4, 4, 3, 2\)"):
+      heatmap.decode_channels_last(np.zeros((4, 4, 3, 2)), grid)
+    with self.assertRaisesRegex(ValueError, "volume: expected rank >= 4"):
+      heatmap.expected_voxel_channels_last(np.zeros((4, 4, 4)))
+    with self.assertRaisesRegex(ValueError, "grid"):
+      heatmap.decode_channels_last(np.zeros((4, 4, 4, 2)), None)

@@ -86,6 +86,19 @@ def test_vmap_over_keys_is_each_key_alone():
     np.testing.assert_array_equal(o, noise.hash_normal(k, (4, 8)))
 
 
+@pytest.mark.parametrize("impl", ["threefry2x32", "rbg"])
+def test_key_words_are_keyed_and_split_keys_differ(impl):
+  key = jax.random.key(5, impl=impl)
+  w = noise.key_words(key)
+  assert w.shape == (2,) and w.dtype == jnp.uint32
+  np.testing.assert_array_equal(w, noise.key_words(jax.random.key(5, impl=impl)))
+  a, b = jax.random.split(key)
+  words = {tuple(np.asarray(noise.key_words(k)).tolist()) for k in (key, a, b)}
+  assert len(words) == 3
+  if impl == "threefry2x32":  # vmap-invariant, as jax.random.bits is for threefry (not for rbg)
+    np.testing.assert_array_equal(jax.vmap(noise.key_words)(jnp.stack([a, b]))[1], noise.key_words(b))
+
+
 def test_bad_arguments_name_themselves():
   with pytest.raises(ValueError, match=r"key: expected uint32\[2\], got int32\[2\]"):
     noise.hash_bits(jnp.array([1, 2], jnp.int32), (4,))

@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from uniinter_jax import noise as noise_lib
+
 DenoiseFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 """denoise_fn(x_t f32[B, ...], t int32[B], keep bool[B]) -> x0_hat f32[B, ...] (diffusion space).
 `keep[b] = False` asks for the prediction with sample b's conditions dropped (classifier-free
@@ -479,7 +481,8 @@ def ddim_step(schedule: Schedule, x_t: jax.Array, t: jax.Array, t_prev: jax.Arra
 
 def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...], key: jax.Array, *,
                 num_steps: int = 100, eta=0.0, guidance_weight=None, x_T: jax.Array | None = None,
-                return_trajectory: bool = False, spacing: str = "uniform", layout=None):
+                return_trajectory: bool = False, spacing: str = "uniform", layout=None,
+                noise_rng: str = "jax"):
   """DDIM sampling with an x0-predicting denoiser, as one `lax.scan` (one jit compiles it all).
 
   Starting from x_T ~ N(0, I) (drawn from `key` unless given), for t = t_{S-1}, ..., t_0 = 1:
@@ -500,7 +503,13 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     layout: None, or (fold, unfold): the scan then runs on fold(x), the layout denoise_fn takes
       and returns (e.g. `models.sampling.sample_layout`); x_T and the per-step noise are still
       drawn in `shape` and folded, and the results are unfolded, so the samples equal the
-      unfolded run's to float rounding.
+      unfolded run's to float rounding. An identity `unfold` returns the folded results.
+    noise_rng: the Gaussian draws (x_T and the eta noise). "jax" (default): `jax.random.normal`
+      of the key, in `shape`, then folded. "hash": `noise.hash_normal` of two words drawn from
+      the key (`noise.key_words`); each value depends only on its element's position in
+      `shape`, so the folded draw is computed in place with no transpose (on XLA:CPU the
+      paper grid's x_T costs about 0.3 s instead of 1.9 s; docs/benchmarks.md). The two give
+      different (equally distributed) samples for the same key.
   Returns:
     x0_hat f32[*shape] (diffusion space), or (x0_hat, f32[S, *shape] trajectory, descending t)
     when return_trajectory.
@@ -510,17 +519,26 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     raise ValueError(f"ddim_sample: shape must start with a batch size >= 1, got {shape}")
   if isinstance(eta, (int, float)) and eta < 0:
     raise ValueError(f"ddim_sample: eta must be >= 0, got {eta}")
+  if noise_rng not in ("jax", "hash"):
+    raise ValueError(f"ddim_sample: noise_rng must be 'jax' or 'hash', got {noise_rng!r}")
   ts, ts_prev = ddim_timesteps(schedule.num_steps, num_steps, spacing)
   key_init, key_steps = jax.random.split(key)
+  fold, unfold = layout if layout is not None else (lambda x: x, lambda x: x)
+
+  def draw(k):  # N(0, I) of `shape`, folded
+    if noise_rng == "hash":
+      return fold(noise_lib.hash_normal(noise_lib.key_words(k), shape))  # fused: no transpose
+    return fold(jax.random.normal(k, shape, jnp.float32))
+
   if x_T is None:
-    x_T = jax.random.normal(key_init, shape, jnp.float32)
+    x_T = draw(key_init)
   elif tuple(x_T.shape) != shape:
     raise ValueError(f"ddim_sample: x_T must have shape {shape}, got {tuple(x_T.shape)}")
+  else:
+    x_T = fold(x_T.astype(jnp.float32))
   b = shape[0]
   step_keys = jax.random.split(key_steps, num_steps)
   deterministic = isinstance(eta, (int, float)) and eta == 0
-  fold, unfold = layout if layout is not None else (lambda x: x, lambda x: x)
-  x_T = fold(x_T.astype(jnp.float32))
 
   def step(carry, inputs):
     x_t, _ = carry
@@ -528,7 +546,7 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     t_b = jnp.full((b,), t_i, jnp.int32)
     t_prev_b = jnp.full((b,), t_prev_i, jnp.int32)
     x0_hat = guided_x0(denoise_fn, x_t, t_b, guidance_weight).astype(jnp.float32)
-    noise = None if deterministic else fold(jax.random.normal(key_i, shape, jnp.float32))
+    noise = None if deterministic else draw(key_i)
     x_prev = ddim_step(schedule, x_t, t_b, t_prev_b, x0_hat, eta=eta, noise=noise)
     return (x_prev, x0_hat), (x_t if return_trajectory else None)
 

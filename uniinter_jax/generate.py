@@ -63,6 +63,41 @@ def _frames(joints, batch: dict):
   return joints, origin, yaw
 
 
+def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
+                  key: jax.Array, *, num_steps: int, eta: float = 0.0, guidance_weight=None,
+                  spacing: str = "uniform") -> jax.Array:
+  """One DDIM sample per condition, decoded: the sampler `Generator.sample` runs per pair.
+
+  Args:
+    setup, model: the run's (`Setup.from_config`, `Denoiser(setup.model)`).
+    variables: the Denoiser's variables ({'params': ...}).
+    uiv: f32[B, T, X, Y, Z, 3]; text: f32[B, D_text] (encoded).
+    key: PRNG key of the sample's noise (x_T and, for eta > 0, each step's).
+    num_steps, eta, guidance_weight, spacing: as `diffusion.ddim_sample`.
+  Returns:
+    joints f32[B, T, K, 3], grid frame.
+
+  Heatmaps: the scan runs in the Denoiser's folded layout f32[B, X, Y, Z, T * K] (no
+  per-step transposes), its noise is drawn by `setup.noise_rng` ("hash": in the folded
+  layout directly; otherwise `jax.random.normal`, folded), and the last x0 prediction is
+  decoded in that layout (`heatmap.decode_channels_last`), so the volume is never transposed.
+  """
+  m, grid = setup.model, setup.grid
+  b = int(text.shape[0])
+  if m.representation != "heatmap":
+    fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale)
+    x0 = diffusion.ddim_sample(fn, setup.schedule, (b, m.num_frames, m.num_joints, 3), key, num_steps=num_steps,
+                               eta=eta, guidance_weight=guidance_weight, spacing=spacing)
+    return grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0, grid.shape))
+  fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True)
+  fold, _ = sample_layout(model)
+  x0 = diffusion.ddim_sample(fn, setup.schedule, (b, m.num_frames, m.num_joints, *m.grid_shape), key,
+                             num_steps=num_steps, eta=eta, guidance_weight=guidance_weight, spacing=spacing,
+                             layout=(fold, lambda x: x), noise_rng="hash" if setup.noise_rng == "hash" else "jax")
+  joints = heatmap.decode_channels_last(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
+  return joints.reshape(b, m.num_frames, m.num_joints, 3)
+
+
 @dataclasses.dataclass
 class Generator:
   """A trained denoiser ready to sample. Build with `from_workdir` (or directly with
@@ -137,12 +172,6 @@ class Generator:
     return batch
 
   # ------------------------------------------------------------------ sampling
-  def _x_shape(self, n: int) -> tuple[int, ...]:
-    m = self.setup.model
-    if m.representation == "heatmap":
-      return (n, m.num_frames, m.num_joints, *m.grid_shape)
-    return (n, m.num_frames, m.num_joints, 3)
-
   def _sampler(self, num_steps: int, eta: float, guidance_weight, spacing: str = "uniform"):
     key = (int(num_steps), float(eta), None if guidance_weight is None else float(guidance_weight), str(spacing))
     if key in self._samplers:
@@ -153,18 +182,8 @@ class Generator:
       # One (condition, sample) pair as a batch of 1; vmapped over a chunk of pairs, so
       # every pair's noise comes from its own key whatever chunk it lands in.
       uiv = pipeline.sample_uiv(grid, arrays)[None]
-      # Heatmaps: the scan runs in the Denoiser's folded layout (no per-step transposes).
-      folded = setup.model.representation == "heatmap"
-      fn = make_denoise_fn(model, variables, uiv, text[None], target_scale=setup.target_scale,
-                           channels_last=folded)
-      x0 = diffusion.ddim_sample(fn, setup.schedule, self._x_shape(1), rng, num_steps=key[0], eta=key[1],
-                                 guidance_weight=key[2], spacing=key[3],
-                                 layout=sample_layout(model) if folded else None)
-      if setup.model.representation == "heatmap":
-        joints = heatmap.decode(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
-      else:
-        joints = grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0, grid.shape))
-      return joints[0]
+      return sample_joints(setup, model, variables, uiv, text[None], rng, num_steps=key[0], eta=key[1],
+                           guidance_weight=key[2], spacing=key[3])[0]
 
     fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
     self._samplers[key] = fn

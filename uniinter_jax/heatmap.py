@@ -168,6 +168,36 @@ def decode(heatmap: jax.Array, grid: Grid, *, normalize: bool = True) -> jax.Arr
   return grid.voxel_to_world(expected_voxel(heatmap, normalize=normalize))
 
 
+def expected_voxel_channels_last(volume: jax.Array, *, normalize: bool = True) -> jax.Array:
+  """`expected_voxel` of volumes stored channels-last: f32[..., X, Y, Z, C] -> f32[..., C, 3].
+
+  Channel c of `volume[..., c]` is one distribution over the voxels (e.g. the Denoiser's
+  folded layout, C = T * K with c = t * K + k). Computed as one matrix product over the
+  voxels, [X*Y*Z, 4] coordinates-and-ones against the [X*Y*Z, C] volume at full float32
+  precision: one pass over the volume, no transpose to [..., C, X, Y, Z] (on the paper grid,
+  C = 880, about 0.2 s against 0.5 s for the transpose and `expected_voxel` on XLA:CPU).
+  Equal to `expected_voxel(moveaxis(volume, -1, -4))` to float rounding.
+  """
+  _validate.check_rank_tail("volume", volume, (None, None, None, None))
+  volume = jnp.asarray(volume)
+  *lead, sx, sy, sz, c = volume.shape
+  dtype = jnp.promote_types(volume.dtype, jnp.float32)
+  n = sx * sy * sz
+  i = jax.lax.iota(jnp.int32, n)
+  coords = jnp.stack([i // (sy * sz), (i // sz) % sy, i % sz, jnp.ones_like(i)], axis=1).astype(dtype)
+  flat = volume.astype(dtype).reshape(tuple(lead) + (n, c))
+  r = jnp.einsum("nw,...nc->...cw", coords, flat, precision=jax.lax.Precision.HIGHEST)
+  return r[..., :3] / r[..., 3:] if normalize else r[..., :3]
+
+
+def decode_channels_last(volume: jax.Array, grid: Grid, *, normalize: bool = True) -> jax.Array:
+  """`decode` of channels-last volumes: f32[..., X, Y, Z, C] -> f32[..., C, 3] world metres in
+  the grid frame (`expected_voxel_channels_last`, then `grid.voxel_to_world`)."""
+  _check_grid(grid)
+  _validate.check_rank_tail("volume", volume, tuple(grid.shape) + (None,))
+  return grid.voxel_to_world(expected_voxel_channels_last(volume, normalize=normalize))
+
+
 def softmax_volume(logits: jax.Array) -> jax.Array:
   """Softmax over the last three (voxel) axes of f32[..., X, Y, Z] (computed in float32)."""
   _validate.check_rank_tail("logits", logits, (None, None, None))

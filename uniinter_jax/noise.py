@@ -1,4 +1,4 @@
-"""Counter-hash Gaussian noise: fast i.i.d. N(0, 1) draws for the fused training step on CPU.
+"""Counter-hash Gaussian noise: fast i.i.d. N(0, 1) draws for the fused training step and the sampler on CPU.
 
 XLA:CPU draws RngBitGenerator's (Philox) and threefry's bits at about 10-20 ns a value, and
 the paper_w16 step needs 2 x 97 M noise values; a keyed integer hash of the element's index
@@ -13,7 +13,10 @@ differ in every value after a full avalanche (the last round's k0 keeps the stre
 (k0 + d, k1) from being the stream of (k0, k1) shifted by d). `offset` starts the index
 elsewhere, so a volume drawn block by block is the volume drawn whole. The stream is a statistical
 generator, not a cryptographic one (like PyTorch's mt19937 CPU randn); it is drawn only
-where the fused step's own draws are implementation-defined already (docs/deviations.md).
+where the fused step's own draws are implementation-defined already, and by the sampler where
+`diffusion.noise_rng` resolves to "hash" (docs/deviations.md). Because a value depends only on
+its index, a draw in a transposed layout is `fold(hash_normal(key, shape))` fused into one
+element-wise pass, with no transpose of the volume (`diffusion.ddim_sample(noise_rng="hash")`).
 
 All functions are pure and jit / vmap friendly.
 """
@@ -55,6 +58,14 @@ def hash_bits(key: jax.Array, shape, offset=0) -> jax.Array:
   if key.shape != (2,) or key.dtype != jnp.uint32:
     raise ValueError(f"key: expected uint32[2], got {key.dtype}{list(key.shape)}")
   return mix32(mix32(mix32(_index(tuple(shape), offset) + key[0]) ^ key[1]) + key[0])
+
+
+def key_words(key: jax.Array) -> jax.Array:
+  """u32[2]: the two key words `hash_bits` takes, drawn from a JAX PRNG key (a typed key of any
+  implementation, or a raw u32[2] / u32[4] one) with `jax.random.bits`, so distinct keys, and
+  the keys `jax.random.split` makes, give independent hash streams. Under vmap the words of
+  each key are its words alone for threefry keys (the default), as with `jax.random.bits`."""
+  return jax.random.bits(key, (2,), jnp.uint32)
 
 
 def normal_from_bits(bits: jax.Array) -> jax.Array:

@@ -80,22 +80,21 @@ def _batch(config, batch: int):
 
 def ddim_program(setup, ddim_steps: int):
   """(compile seconds, run): one DDIM sample of `ddim_steps` denoiser calls with `setup`'s model
-  (initial parameters, empty conditions), jitted as one scan; run() samples and blocks."""
+  (initial parameters, empty conditions), decoded to joints, jitted as one scan: the sampler's
+  own path (`generate.sample_joints`, what `Generator.sample` runs per pair); run() samples and
+  blocks."""
   import jax
   import jax.numpy as jnp
-  from uniinter_jax import diffusion
-  from uniinter_jax.models import Denoiser, init_params, make_denoise_fn, sample_layout
+  from uniinter_jax.generate import sample_joints
+  from uniinter_jax.models import Denoiser, init_params
   cfg = setup.model
   variables = init_params(cfg, jax.random.key(0))
   g = tuple(cfg.grid_shape)
   uiv = jnp.zeros((1, cfg.num_frames) + g + (3,), jnp.float32)
   text = jnp.zeros((1, cfg.text_dim), jnp.float32)
-  shape = (1, cfg.num_frames, cfg.num_joints) + g
 
   def sample(variables, uiv, text, key):
-    model = Denoiser(cfg)  # the sampler's own path (generate.Generator): the folded layout
-    fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True)
-    return diffusion.ddim_sample(fn, setup.schedule, shape, key, num_steps=ddim_steps, layout=sample_layout(model))
+    return sample_joints(setup, Denoiser(cfg), variables, uiv, text, key, num_steps=ddim_steps)
 
   t0 = time.perf_counter()
   compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()

@@ -60,9 +60,11 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   # else U{1, N - 1}. Official: 0 (uniform). docs/deviations.md.
   c.diffusion.timestep_band = (500, 900)
   c.diffusion.timestep_band_prob = 0.0
-  # The fused step's noise generator (its draws are implementation-defined; the distribution is
-  # N(0, 1) either way): 'auto' (CPU: hash; accelerators: rbg) | rbg (XLA's RngBitGenerator) |
-  # hash (`uniinter_jax.noise`, a keyed counter hash, ~20x faster on XLA:CPU). docs/deviations.md
+  # The noise generator of the fused step and of the heatmap sampler (their draws are
+  # implementation-defined; the distribution is N(0, 1) either way): 'auto' (CPU: hash;
+  # accelerators: rbg) | rbg (the step: XLA's RngBitGenerator; the sampler: jax.random.normal of
+  # its key) | hash (`uniinter_jax.noise`, a keyed counter hash, ~20x faster on XLA:CPU; the
+  # sampler draws x_T in its folded layout directly). docs/deviations.md
   c.diffusion.noise_rng = _auto()
 
   c.loss = ml_collections.ConfigDict()

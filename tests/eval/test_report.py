@@ -73,6 +73,34 @@ def test_sample_shapes_chunk_invariance_and_frames(runs):
     g.prepare(samples[:1], starts=[samples[0].num_frames])
 
 
+@pytest.mark.parametrize("noise_rng", ["rbg", "hash"])
+def test_sampler_path_is_the_channel_first_scan_and_decode(runs, noise_rng):
+  """`sample_joints` (folded scan, noise drawn by setup.noise_rng, channels-last decode) gives
+  the joints of the plain channel-first DDIM scan decoded with `heatmap.decode`."""
+  import dataclasses
+  from uniinter_jax import diffusion, heatmap
+  from uniinter_jax.generate import sample_joints
+  from uniinter_jax.models import make_denoise_fn
+  heat, _, _ = runs
+  g = Generator.from_workdir(heat)
+  setup = dataclasses.replace(g.setup, noise_rng=noise_rng)
+  m = setup.model
+  rng = np.random.default_rng(0)
+  uiv = (rng.uniform(size=(1, T, *m.grid_shape, 3)) < 0.05).astype(np.float32)
+  text = rng.normal(size=(1, m.text_dim)).astype(np.float32)
+  key = jax.random.key(4)
+  got = jax.jit(lambda v: sample_joints(setup, g.model, v, uiv, text, key, num_steps=3, eta=1.0))(g.variables)
+  fn = make_denoise_fn(g.model, g.variables, uiv, text, target_scale=setup.target_scale)
+  x0 = diffusion.ddim_sample(fn, setup.schedule, (1, T, m.num_joints, *m.grid_shape), key, num_steps=3, eta=1.0,
+                             noise_rng="hash" if noise_rng == "hash" else "jax")
+  want = heatmap.decode(diffusion.diffusion_to_heatmap(x0, setup.target_scale), setup.grid)
+  assert got.shape == (1, T, 22, 3)
+  np.testing.assert_allclose(got, want, atol=1e-4)
+  other = sample_joints(dataclasses.replace(setup, noise_rng="rbg" if noise_rng == "hash" else "hash"), g.model,
+                        g.variables, uiv, text, key, num_steps=3, eta=1.0)
+  assert not np.allclose(other, got, atol=1e-3)  # the setting picks the stream
+
+
 def test_chunks_are_balanced_and_reuse_a_compiled_size(runs):
   heat, _, _ = runs
   g = Generator.from_workdir(heat, chunk=32)

@@ -81,16 +81,18 @@ def test_channels_last_denoise_fn_is_the_folded_call(micro_variables, hoist):
   np.testing.assert_allclose(folded.sum(axis=(1, 2, 3)), 3.0, rtol=1e-5)
 
 
-def test_folded_ddim_scan_draws_the_same_samples(micro_variables):
+@pytest.mark.parametrize("noise_rng", ["jax", "hash"])
+def test_folded_ddim_scan_draws_the_same_samples(micro_variables, noise_rng):
   """DDIM in the folded layout (eta > 0, guidance, trajectory) equals the channel-first scan:
-  the same noise, folded; only the order of float sums differs."""
+  the same noise, folded (with "hash" drawn in the folded layout directly); only the order of
+  float sums differs."""
   _, _, uiv, text = make_inputs(MICRO, 2)
   model = Denoiser(MICRO)
   shape, key = (2, 2, 4, 8, 8, 8), jax.random.key(7)
 
   @jax.jit
   def run(variables):
-    kw = dict(num_steps=4, eta=1.0, guidance_weight=1.5, return_trajectory=True)
+    kw = dict(num_steps=4, eta=1.0, guidance_weight=1.5, return_trajectory=True, noise_rng=noise_rng)
     plain = D.ddim_sample(make_denoise_fn(model, variables, uiv, text, target_scale=40.0),
                           SCHED, shape, key, **kw)
     folded = D.ddim_sample(make_denoise_fn(model, variables, uiv, text, target_scale=40.0, channels_last=True),

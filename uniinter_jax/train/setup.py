@@ -77,7 +77,9 @@ NOISE_RNGS = ("rbg", "hash")
 
 
 def noise_rng(config, backend: str | None = None) -> str:
-  """config.diffusion.noise_rng resolved: the fused step's noise generator (`step._fused_x_t`).
+  """config.diffusion.noise_rng resolved: the fused step's noise generator (`step._fused_x_t`)
+  and the heatmap sampler's (`generate.sample_joints`: 'hash' draws with `noise.hash_normal`,
+  'rbg' with `jax.random.normal` of the sample's key).
   'auto' -> 'hash' on CPU (`uniinter_jax.noise`: XLA:CPU draws RngBitGenerator's bits at about
   10 ns a value, the hash in well under 1 ns), 'rbg' on accelerators. A missing field means
   'rbg' (configs written before it existed)."""
@@ -197,7 +199,7 @@ class Setup:
   ema_decay: float
   timestep_band: tuple[int, int] | None = None  # (lo, hi): `diffusion.draw_timesteps`
   timestep_band_prob: float = 0.0  # official: 0 (t ~ U{1, N - 1})
-  noise_rng: str = "rbg"  # the fused step's noise generator: `noise_rng`
+  noise_rng: str = "rbg"  # the fused step's and the sampler's noise generator: `noise_rng`
 
   @classmethod
   def from_config(cls, config) -> "Setup":
