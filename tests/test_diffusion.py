@@ -303,8 +303,9 @@ def test_ddim_hash_noise_is_keyed_standard_normal_and_named(cosine):
   (a, traj), (b, _) = sample(jax.random.key(0), 1.0), sample(jax.random.key(0), 1.0)
   np.testing.assert_array_equal(a, b)
   x_T = np.asarray(traj[0])
-  assert abs(x_T.mean()) < 0.01 and abs(x_T.std() - 1.0) < 0.01  # 20,000 N(0, 1) values: sd 0.007
-  assert abs(np.corrcoef(x_T[0], x_T[1])[0, 1]) < 0.05  # rows are not copies
+  # 20,000 N(0, 1) values: the mean's sd is 0.0071, the sd's 0.0050; each bound is 5 sigma
+  assert abs(x_T.mean()) < 0.036 and abs(x_T.std() - 1.0) < 0.025
+  assert abs(np.corrcoef(x_T[0], x_T[1])[0, 1]) < 0.071  # rows are not copies (5 sigma at n = 5,000)
   (c, traj_c) = sample(jax.random.key(1), 1.0)
   assert not np.allclose(traj_c[0], traj[0]) and not np.allclose(c, a)
   x_T_jax = sample(jax.random.key(0), 1.0, "jax")[1][0]

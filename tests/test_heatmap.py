@@ -7,6 +7,7 @@ import numpy as np
 from jax.test_util import check_grads
 
 from uniinter_jax import Grid, heatmap
+from uniinter_jax.models import fold_motion
 
 
 def official_heatmap(coords, shape, sigma, eps=1e-8):
@@ -158,7 +159,7 @@ class ChannelsLastDecodeTest(chex.TestCase):
     grid = Grid.paper()
     joints = interior_joints(grid, np.random.default_rng(1), 6, margin=9.0).reshape(1, 2, 3, 3)  # [B, T, K, 3]
     h = heatmap.gaussian_heatmap(joints, grid)  # [1, 2, 3, 48, 48, 48]
-    folded = jnp.transpose(h, (0, 3, 4, 5, 1, 2)).reshape(1, 48, 48, 48, 6)
+    folded = fold_motion(h)  # [1, 48, 48, 48, 6]
     got = heatmap.decode_channels_last(folded, grid).reshape(1, 2, 3, 3)
     np.testing.assert_allclose(got, heatmap.decode(h, grid), atol=1e-4)
 

@@ -1,4 +1,5 @@
-"""Counter-hash Gaussian noise: fast i.i.d. N(0, 1) draws for the fused training step and the sampler on CPU.
+"""Counter-hash Gaussian noise: fast i.i.d. N(0, 1) draws on CPU for the fused training step and
+the sampler.
 
 XLA:CPU draws RngBitGenerator's (Philox) and threefry's bits at about 10-20 ns a value, and
 the paper_w16 step needs 2 x 97 M noise values; a keyed integer hash of the element's index
