@@ -89,6 +89,10 @@ def get_config(task: str = "unified", scale: str = "paper") -> ml_collections.Co
   c.optim.eps = 1e-8
   c.optim.clip_norm = 0.0  # 0: no clipping
   c.optim.ema_decay = 0.9999
+  # "constant": ema_decay at every step | "power": the length-relative power EMA of EDM2
+  # (train.setup.ema_decay_at), ema_gamma 6.94 = relative width 0.10 of the run
+  c.optim.ema = "constant"
+  c.optim.ema_gamma = 6.94
 
   c.train = ml_collections.ConfigDict()
   c.train.num_steps = 500_000

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import os
 
+import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -182,6 +183,43 @@ def optimizer(config) -> optax.GradientTransformation:
   return optax.chain(*parts)
 
 
+EMA_KINDS = ("constant", "power")
+
+
+def ema_gamma(config) -> float | None:
+  """`config.optim.ema`: "constant" (decay `optim.ema_decay` at every step; configs without
+  the field) -> None, or "power" -> `optim.ema_gamma` (> 0), the power EMA of `ema_decay_at`."""
+  o = config.optim
+  kind = str(o.get("ema", "constant"))
+  if kind not in EMA_KINDS:
+    raise ValueError(f"config.optim.ema: expected one of {EMA_KINDS}, got {kind!r}")
+  if kind == "constant":
+    d = float(o.ema_decay)
+    if not 0.0 <= d < 1.0:
+      raise ValueError(f"config.optim.ema_decay: expected a decay in [0, 1), got {d}")
+    return None
+  gamma = float(o.get("ema_gamma", 6.94))
+  if not (np.isfinite(gamma) and gamma > 0):
+    raise ValueError(f"config.optim.ema_gamma: expected a finite number > 0, got {gamma}")
+  return gamma
+
+
+def ema_decay_at(step, decay: float, gamma: float | None):
+  """The EMA decay of the update that makes parameters number `step + 1` (`step`: the
+  state's step before it, int or int array).
+
+  gamma None: the constant `decay`. Otherwise the power EMA of Karras et al. 2024 (EDM2,
+  "Analyzing and improving the training dynamics of diffusion models", eq. 3):
+  beta_n = (1 - 1/n)^(gamma + 1) at update n = step + 1, so after n updates the average
+  weights update k by ~ k^gamma: its length grows with the run (relative width
+  sigma_rel = sqrt((gamma + 1) / ((gamma + 2)^2 (gamma + 3))), 0.10 at gamma 6.94), and the
+  first update's beta is 0 (no bias toward the initialisation, at any run length)."""
+  if gamma is None:
+    return decay  # a Python float, as before the power EMA: the same f32 arithmetic
+  n = jnp.asarray(step, jnp.float32) + 1.0
+  return (1.0 - 1.0 / n) ** (gamma + 1.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class Setup:
   """The static side of a run (hashable pieces are safe to close over in jit)."""
@@ -200,6 +238,7 @@ class Setup:
   timestep_band: tuple[int, int] | None = None  # (lo, hi): `diffusion.draw_timesteps`
   timestep_band_prob: float = 0.0  # official: 0 (t ~ U{1, N - 1})
   noise_rng: str = "rbg"  # the fused step's and the sampler's noise generator: `noise_rng`
+  ema_gamma: float | None = None  # None: constant `ema_decay`; else the power EMA (`ema_decay_at`)
 
   @classmethod
   def from_config(cls, config) -> "Setup":
@@ -220,7 +259,7 @@ class Setup:
                p_drop_uiv=float(d.p_drop_uiv), p_drop_text=float(d.p_drop_text),
                ema_decay=float(config.optim.ema_decay),
                timestep_band=band if band_prob > 0 else None, timestep_band_prob=band_prob,
-               noise_rng=noise_rng(config))
+               noise_rng=noise_rng(config), ema_gamma=ema_gamma(config))
 
 
 def _text_kind(config) -> str:

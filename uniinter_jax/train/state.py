@@ -17,7 +17,8 @@ class TrainState:
 
   params: the denoiser's {'params': ...} variables.
   opt_state: the optax state of `setup.tx`.
-  ema_params: exponential moving average of params (decay `optim.ema_decay`).
+  ema_params: exponential moving average of params (decay `optim.ema_decay`, or the power EMA
+    of `optim.ema="power"`: `setup.ema_decay_at`).
   step: int32 scalar, number of updates applied.
   rng: uint32[2] raw PRNG key; step randomness is fold_in(rng, step) and the sample id.
   """

@@ -29,6 +29,7 @@ from uniinter_jax import diffusion, heatmap, losses
 from uniinter_jax import noise as noise_lib
 from uniinter_jax.data import pipeline
 from uniinter_jax.models import Denoiser
+from uniinter_jax.train import setup as setup_lib
 from uniinter_jax.train.setup import Setup
 from uniinter_jax.train.state import TrainState
 
@@ -237,7 +238,7 @@ def train_step(setup: Setup, state: TrainState, batch: dict, *, axis_name=None, 
   metrics["lr"] = jnp.asarray(setup.lr(state.step), jnp.float32)
   updates, opt_state = setup.tx.update(grads, state.opt_state, state.params)
   params = optax.apply_updates(state.params, updates)
-  d = setup.ema_decay
+  d = setup_lib.ema_decay_at(state.step, setup.ema_decay, setup.ema_gamma)
   ema = jax.tree_util.tree_map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
   new = state.replace(params=params, opt_state=opt_state, ema_params=ema, step=state.step + 1)
   finite = jnp.isfinite(metrics["loss"]) & jnp.isfinite(metrics["grad_norm"])
