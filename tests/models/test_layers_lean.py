@@ -4,6 +4,8 @@ the looped shift-sum. Each must equal the plain computation it replaces, values 
 gradients."""
 from __future__ import annotations
 
+import re
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -157,3 +159,25 @@ def test_looped_shift_sum_with_strides(c_in, c_out, kernel, stride, shape):
   ct = jax.random.normal(jax.random.key(2), want.shape)
   for g, r in zip(jax.vjp(ours, x, w)[1](ct), jax.vjp(ref, x, w)[1](ct)):
     np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(r))))
+
+
+def _window_ops(c_in, c_out, kernel, stride):
+  """Slice / pad / concatenate ops in the lowered forward + backward program of one conv."""
+  x = jnp.zeros((1, 9, 8, 7, c_in))
+  w = jnp.zeros((kernel,) * 3 + (c_in, c_out))
+  text = jax.jit(jax.grad(lambda a, b: jnp.sum(jnp.sin(conv3d_matmul(a, b, stride))), (0, 1))).lower(x, w).as_text()
+  return {op: len(re.findall(r"stablehlo\.%s\b" % op, text)) for op in ("slice", "pad", "dynamic_slice", "concatenate")}
+
+
+@pytest.mark.parametrize("slabs", [False, True])
+@pytest.mark.parametrize("c_in,c_out,stride", [(3, 5, 1), (3, 5, 2), (40, 3, 1), (40, 3, 2)])  # im2col, shift-sum
+def test_conv_program_size_does_not_grow_with_the_kernel(monkeypatch, slabs, c_in, c_out, stride):
+  """The k^3 taps are a loop (one dynamic slice per tap), forward and backward: a 5^3 conv
+  lowers to the same ops as a 3^3 one, far fewer than its 125 taps. One op per tap (what
+  XLA:CPU compiles one kernel each for) made the paper_w16 step's compile 60-70 s."""
+  if slabs:
+    monkeypatch.setattr(layers, "_SMALL_COLUMNS_BYTES", 0)
+    monkeypatch.setattr(layers, "_WEIGHT_GRAD_ROWS", 64)
+  small, large = _window_ops(c_in, c_out, 3, stride), _window_ops(c_in, c_out, 5, stride)
+  assert small == large
+  assert 0 < sum(large.values()) < 27

@@ -108,8 +108,10 @@ def conv3d_matmul(x: jax.Array, w: jax.Array, stride: int = 1,
     shift-sum   otherwise: multiply the input by all k^3 taps at once, [B, X, Y, Z, C_in] @
                 [C_in, k^3 C_out], then add the k^3 shifted (strided) slices of the padded
                 product.
-  Both are dense matmuls plus fused pads / slices (the gather and scatter have hand-written
-  transposes), so forward and backward run as GEMMs instead of XLA CPU's direct convolution.
+  Both are dense matmuls plus a loop over the k^3 taps (one dynamic slice per tap; the gather
+  and scatter have hand-written transposes, loops too), so forward and backward run as GEMMs
+  instead of XLA CPU's direct convolution, and the compiled program holds one kernel per
+  loop, not one per tap (a 5^3 kernel would otherwise be 125 kernels per use).
   Neither keeps its k^3-wide intermediate for the backward pass: the im2col columns are
   rebuilt slab by slab for the weight gradient (`_im2col_dot`), and the shift-sum is summed
   in a loop whose output is stored (`_shift_sum`), so only x (and the output) stay alive.
@@ -194,40 +196,66 @@ def _rows_t_dot(x2: jax.Array, g2: jax.Array, dtype=None) -> jax.Array:
 _dot.defvjp(_dot_fwd, _dot_bwd)
 
 
-def _taps(k: int):
-  return [(i, j, l) for i in range(k) for j in range(k) for l in range(k)]
+def _tap(t, k: int):
+  """Offsets (i, j, l) of kernel tap t (tap-major: t = (i k + j) k + l), t a traced loop counter."""
+  return t // (k * k), (t // k) % k, t % k
 
 
-def _window(a: jax.Array, tap, geometry) -> jax.Array:
-  """What kernel tap `tap` reads of unpadded a [B, X, Y, Z, ...]: a[o + s j - pad] (0 outside)."""
-  k, stride, spatial, out_shape = geometry
-  pad = k // 2
-  zero = jnp.zeros((), a.dtype)
-  rest = ((0, 0, 0),) * (a.ndim - 4)
-  ap = jax.lax.pad(a, zero, ((0, 0, 0),) + ((pad, pad, 0),) * 3 + rest)
-  return jax.lax.slice(ap, (0,) + tuple(tap) + (0,) * (a.ndim - 4),
-                       (a.shape[0],) + tuple(o + stride * (n - 1) + 1 for o, n in zip(tap, out_shape))
-                       + a.shape[4:], (1,) + (stride,) * 3 + (1,) * (a.ndim - 4))
+def _columns_loop(xp: jax.Array, k: int, stride: int, out_shape) -> jax.Array:
+  """Columns [B, *out_shape, k^3 C] (tap-major) of xp [B, X, Y, Z, C], padded on all three axes.
+
+  One lax.fori_loop over the k^3 taps, each writing its (strided) window into its place in
+  the columns: one kernel for every tap instead of k^3 distinct pad / slice kernels plus the
+  concatenation (which is most of what XLA:CPU compiles for the convolutions).
+  """
+  b, c = xp.shape[0], xp.shape[-1]
+  span = tuple(stride * (n - 1) + 1 for n in out_shape)
+  cols = jnp.zeros((b,) + tuple(out_shape) + (k ** 3, c), xp.dtype)
+
+  def body(t, cols):
+    i, j, l = _tap(t, k)
+    win = jax.lax.dynamic_slice(xp, (0, i, j, l, 0), (b,) + span + (c,))
+    if stride > 1:
+      win = jax.lax.slice(win, (0,) * 5, win.shape, (1, stride, stride, stride, 1))
+    return jax.lax.dynamic_update_slice(cols, win[..., None, :], (0, 0, 0, 0, t, 0))
+
+  cols = jax.lax.fori_loop(0, k ** 3, body, cols)
+  return cols.reshape(cols.shape[:4] + (k ** 3 * c,))
 
 
-def _window_adjoint(g: jax.Array, tap, geometry) -> jax.Array:
-  """Transpose of `_window`: g [B, X', Y', Z', ...] -> [B, X, Y, Z, ...] (one lax.pad)."""
+def _adjoint_source(g: jax.Array, geometry) -> jax.Array:
+  """g [B, X', Y', Z', ...] zero-interleaved (stride) and padded so that the transpose of tap
+  (i, j, l)'s window is its window of the unpadded input's size at offset 2 pad - (i, j, l)."""
   k, stride, spatial, out_shape = geometry
   pad = k // 2
   config = [(0, 0, 0)]
-  for o, n_in, n_out in zip(tap, spatial, out_shape):
-    lo = o - pad
-    config.append((lo, n_in - lo - (n_out - 1) * stride - 1, stride - 1))
+  for n_in, n_out in zip(spatial, out_shape):
+    config.append((pad, pad + n_in - stride * (n_out - 1) - 1, stride - 1))
   config += [(0, 0, 0)] * (g.ndim - 4)
   return jax.lax.pad(g, jnp.zeros((), g.dtype), config)
 
 
-# Both ops are linear; their hand-written transposes keep XLA from holding one padded
-# full-size buffer per kernel tap in the backward pass (what autodiff of pad + slice gives).
+def _adjoint_window(gbig: jax.Array, t, geometry) -> jax.Array:
+  """The transpose of tap t's window (what the tap read of the unpadded input, 0 outside):
+  gbig = `_adjoint_source(g)` -> [B, X, Y, Z, ...], g's values at the input positions the tap
+  read them from, 0 elsewhere."""
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  i, j, l = _tap(t, k)
+  start = (0, 2 * pad - i, 2 * pad - j, 2 * pad - l) + (0,) * (gbig.ndim - 4)
+  return jax.lax.dynamic_slice(gbig, start, (gbig.shape[0],) + tuple(spatial) + gbig.shape[4:])
+
+
+# Both ops are linear; their hand-written transposes (loops over the taps, like the forward
+# ones) keep XLA from holding one padded full-size buffer per kernel tap in the backward pass
+# (what autodiff of pad + slice gives).
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
 def _im2col(x: jax.Array, geometry) -> jax.Array:
   """[B, X, Y, Z, C] -> [B, X', Y', Z', k^3 C] (tap-major columns)."""
-  return jnp.concatenate([_window(x, tap, geometry) for tap in _taps(geometry[0])], axis=-1)
+  k, stride, spatial, out_shape = geometry
+  pad = k // 2
+  xp = jax.lax.pad(x, jnp.zeros((), x.dtype), ((0, 0, 0),) + ((pad, pad, 0),) * 3 + ((0, 0, 0),))
+  return _columns_loop(xp, k, stride, out_shape)
 
 
 def _im2col_fwd(x, geometry):
@@ -237,8 +265,13 @@ def _im2col_fwd(x, geometry):
 def _im2col_bwd(geometry, _, g):
   c = g.shape[-1] // geometry[0] ** 3
   g = g.reshape(g.shape[:4] + (geometry[0] ** 3, c))
-  parts = [_window_adjoint(g[..., index, :], tap, geometry) for index, tap in enumerate(_taps(geometry[0]))]
-  return (functools.reduce(jnp.add, parts),)
+  k, stride, spatial, out_shape = geometry
+
+  def body(t, acc):
+    gt = jax.lax.dynamic_index_in_dim(g, t, axis=4, keepdims=False)
+    return acc + _adjoint_window(_adjoint_source(gt, geometry), t, geometry)
+
+  return (jax.lax.fori_loop(0, k ** 3, body, jnp.zeros((g.shape[0],) + tuple(spatial) + (c,), g.dtype)),)
 
 
 _im2col.defvjp(_im2col_fwd, _im2col_bwd)
@@ -339,42 +372,31 @@ def _slab_columns(xs: jax.Array, k: int, stride: int, out_shape) -> jax.Array:
   pad = k // 2
   zero = jnp.zeros((), xs.dtype)
   xp = jax.lax.pad(xs, zero, ((0, 0, 0), (0, 0, 0)) + ((pad, pad, 0),) * 2 + ((0, 0, 0),))
-  parts = []
-  for tap in _taps(k):
-    start = (0,) + tuple(tap) + (0,)
-    limit = (xs.shape[0],) + tuple(o + stride * (n - 1) + 1 for o, n in zip(tap, out_shape)) + (xs.shape[-1],)
-    parts.append(jax.lax.slice(xp, start, limit, (1,) + (stride,) * 3 + (1,)))
-  return jnp.concatenate(parts, axis=-1)
+  return _columns_loop(xp, k, stride, out_shape)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
 def _shift_sum(y: jax.Array, geometry) -> jax.Array:
   """[B, X, Y, Z, k^3, C] -> [B, X', Y', Z', C]: sum over taps of tap's window of y[..., tap, :].
 
-  Summed in a lax.fori_loop over the k offsets along X (k^2 taps per iteration), so the sum
-  is stored: as one fusion, XLA's CPU backend would fold the k^3 slices into every consumer
-  and keep all of y (k^3 times the output) alive until the backward pass.
+  Summed in a lax.fori_loop over the k^3 taps, so the sum is stored: as one fusion, XLA's CPU
+  backend would fold the k^3 slices into every consumer and keep all of y (k^3 times the
+  output) alive until the backward pass; and one loop body is one kernel to compile, where
+  k^3 static slices are k^3.
   """
   k, stride, spatial, out_shape = geometry
   pad = k // 2
-  zero = jnp.zeros((), y.dtype)
-  yp = jax.lax.pad(y, zero, ((0, 0, 0),) + ((pad, pad, 0),) * 3 + ((0, 0, 0),) * 2)
-  span = stride * (out_shape[0] - 1) + 1
-  out = jnp.zeros((y.shape[0],) + tuple(out_shape) + (y.shape[-1],), y.dtype)
+  yp = jax.lax.pad(y, jnp.zeros((), y.dtype), ((0, 0, 0),) + ((pad, pad, 0),) * 3 + ((0, 0, 0),) * 2)
+  spans = tuple(stride * (n - 1) + 1 for n in out_shape)
 
-  def body(i, acc):
-    slab = jax.lax.dynamic_slice_in_dim(yp, i, span, axis=1)
-    slab = jax.lax.dynamic_slice_in_dim(slab, i * k * k, k * k, axis=4)
-    for j in range(k):
-      for l in range(k):
-        part = jax.lax.slice(slab, (0, 0, j, l, j * k + l, 0),
-                             (slab.shape[0], span, j + stride * (out_shape[1] - 1) + 1,
-                              l + stride * (out_shape[2] - 1) + 1, j * k + l + 1, slab.shape[-1]),
-                             (1, stride, stride, stride, 1, 1))
-        acc = acc + part[:, :, :, :, 0, :]
-    return acc
+  def body(t, acc):
+    i, j, l = _tap(t, k)
+    part = jax.lax.dynamic_slice(yp, (0, i, j, l, t, 0), (y.shape[0],) + spans + (1, y.shape[-1]))
+    if stride > 1:
+      part = jax.lax.slice(part, (0,) * 6, part.shape, (1, stride, stride, stride, 1, 1))
+    return acc + part[:, :, :, :, 0, :]
 
-  return jax.lax.fori_loop(0, k, body, out)
+  return jax.lax.fori_loop(0, k ** 3, body, jnp.zeros((y.shape[0],) + tuple(out_shape) + (y.shape[-1],), y.dtype))
 
 
 def _shift_sum_fwd(y, geometry):
@@ -382,7 +404,13 @@ def _shift_sum_fwd(y, geometry):
 
 
 def _shift_sum_bwd(geometry, _, g):
-  return (jnp.stack([_window_adjoint(g, tap, geometry) for tap in _taps(geometry[0])], axis=4),)
+  k, stride, spatial, out_shape = geometry
+  gbig = _adjoint_source(g, geometry)
+
+  def body(t, out):
+    return jax.lax.dynamic_update_slice(out, _adjoint_window(gbig, t, geometry)[..., None, :], (0, 0, 0, 0, t, 0))
+
+  return (jax.lax.fori_loop(0, k ** 3, body, jnp.zeros((g.shape[0],) + tuple(spatial) + (k ** 3, g.shape[-1]), g.dtype)),)
 
 
 _shift_sum.defvjp(_shift_sum_fwd, _shift_sum_bwd)
