@@ -2,6 +2,7 @@
 and numerical parity with the official PyTorch UNet4D (stored reference logits)."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib.util
 import pathlib
@@ -237,3 +238,41 @@ def test_torch_conversion_round_trip_and_official_names(micro_variables):
     variables_from_torch(bad, micro_official)
   with pytest.raises(ValueError, match="official UNet4D layout"):
     module_map(MICRO.replace(blocks_per_level=(2, 1)))
+
+
+def test_softmax_only_leaves_out_the_out_conv_bias_and_keeps_the_softmax():
+  """softmax_only=True (the sampler's call): with matmul convolutions the logits lack out_conv's
+  bias, a constant per (t, k), so their softmax over the voxels is the true one; with XLA's
+  convolutions, or a jointwise skip (not shift-invariant), the logits are the true ones."""
+  cfg = dataclasses.replace(MICRO, conv_impl="matmul")
+  variables = init_params(cfg, jax.random.key(0))
+  variables = jax.tree_util.tree_map(lambda a: a, variables)
+  bias = 3.0 + jnp.arange(cfg.motion_channels, dtype=jnp.float32)  # large, distinct per channel
+  variables["params"]["out_conv"]["conv"]["bias"] = bias
+  inputs = make_inputs(cfg, 2)
+  x_folded = fold_motion(inputs[0])
+
+  def logits(config, **kw):
+    return Denoiser(config).apply(variables, x_folded, *inputs[1:], train=False, return_logits=True,
+                                  channels_last=True, **kw)
+
+  full, free = logits(cfg), logits(cfg, softmax_only=True)
+  np.testing.assert_allclose(full - free, jnp.broadcast_to(bias, full.shape), rtol=1e-5, atol=1e-5)
+  sm = lambda a: jax.nn.softmax(a, axis=(1, 2, 3))  # noqa: E731
+  np.testing.assert_allclose(sm(free), sm(full), rtol=1e-4, atol=1e-7)
+  probs = Denoiser(cfg).apply(variables, *inputs, train=False, softmax_only=True)
+  np.testing.assert_allclose(probs, Denoiser(cfg).apply(variables, *inputs, train=False), rtol=1e-4, atol=1e-7)
+  xla = dataclasses.replace(cfg, conv_impl="xla")
+  np.testing.assert_array_equal(logits(xla, softmax_only=True), logits(xla))
+  skip = dataclasses.replace(cfg, input_skip="jointwise")
+  skip_vars = init_params(skip, jax.random.key(0))
+
+  def skip_logits(**kw):
+    return Denoiser(skip).apply(skip_vars, x_folded, *inputs[1:], train=False, return_logits=True,
+                                channels_last=True, **kw)
+
+  np.testing.assert_array_equal(skip_logits(softmax_only=True), skip_logits())
+  reg = dataclasses.replace(MICRO, representation="regression")
+  with pytest.raises(ValueError, match="softmax_only=True needs representation='heatmap'"):
+    reg_inputs = make_inputs(reg, 1)
+    Denoiser(reg).init(jax.random.key(0), *reg_inputs, train=False, softmax_only=True)

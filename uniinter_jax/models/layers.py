@@ -59,6 +59,9 @@ class Conv3d(nn.Module):
       from `GroupNorm(...)(x, affine_only=True)`. With impl='matmul' and a shift-sum conv the
       normalisation is folded into the matrix product (`group_norm_dot`) and the normalised
       volume never exists; otherwise GN(x) is computed as `GroupNorm` would.
+    bias: False leaves the bias out of the output (the parameter still exists, so the
+      parameter tree is the same); impl='matmul' only. For callers that only use the output
+      up to a per-channel constant.
   """
   features: int
   kernel: int = 3
@@ -67,9 +70,11 @@ class Conv3d(nn.Module):
   impl: str = "xla"
 
   @nn.compact
-  def __call__(self, x: jax.Array, norm: GroupNormAffine | None = None) -> jax.Array:
+  def __call__(self, x: jax.Array, norm: GroupNormAffine | None = None, bias: bool = True) -> jax.Array:
     pad = self.kernel // 2
     fan_in = x.shape[-1] * self.kernel ** 3
+    if not bias and self.impl != "matmul":
+      raise ValueError(f"Conv3d: bias=False needs impl='matmul', got impl={self.impl!r}")
     if norm is not None and self.impl != "matmul":
       x = group_norm(x, norm).astype(self.dtype)
     if self.impl == "xla":
@@ -78,7 +83,7 @@ class Conv3d(nn.Module):
                      kernel_init=torch_kernel_init, bias_init=torch_bias_init(fan_in),
                      name="conv")(x)
     if self.impl == "matmul":
-      return _MatmulConv(self.features, self.kernel, self.stride, self.dtype, name="conv")(x, norm)
+      return _MatmulConv(self.features, self.kernel, self.stride, self.dtype, name="conv")(x, norm, bias)
     raise ValueError(f"Conv3d: impl must be one of {CONV_IMPLS}, got {self.impl!r}")
 
 
@@ -90,12 +95,12 @@ class _MatmulConv(nn.Module):
   dtype: Any
 
   @nn.compact
-  def __call__(self, x: jax.Array, norm: GroupNormAffine | None = None) -> jax.Array:
+  def __call__(self, x: jax.Array, norm: GroupNormAffine | None = None, bias: bool = True) -> jax.Array:
     k, c_in = self.kernel, x.shape[-1]
     w = self.param("kernel", torch_kernel_init, (k, k, k, c_in, self.features), jnp.float32)
     b = self.param("bias", torch_bias_init(c_in * k ** 3), (self.features,), jnp.float32)
     y = conv3d_matmul(x.astype(self.dtype), w.astype(self.dtype), self.stride, norm=norm)
-    return y + b.astype(self.dtype)
+    return y + b.astype(self.dtype) if bias else y
 
 
 def conv3d_matmul(x: jax.Array, w: jax.Array, stride: int = 1,

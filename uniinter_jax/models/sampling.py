@@ -146,7 +146,11 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
   if channels_last and not heatmap:
     raise ValueError("make_denoise_fn: channels_last=True needs representation='heatmap', "
                      f"got {model.config.representation!r}")
+  # softmax_only: `finish` (or the Denoiser itself) takes the softmax, so out_conv's bias,
+  # constant over the voxels, is left out of the logits (the same x0_hat to float rounding)
   kwargs = {"return_logits": True, "channels_last": True} if channels_last else {}
+  if heatmap:
+    kwargs["softmax_only"] = True
 
   def finish(out):
     if channels_last:  # logits [B, X, Y, Z, T*K] -> softmax over the voxels, per channel

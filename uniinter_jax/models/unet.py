@@ -12,7 +12,11 @@
                                 `return_logits=True, channels_last=True`, x_t is given and the
                                 logits returned in the folded layout f32[B, X, Y, Z, T*K]
                                 (`fold_motion`; no transposes; what the fused training step
-                                and `losses.fused_heatmap_terms` use).
+                                and `losses.fused_heatmap_terms` use). `softmax_only=True`:
+                                the caller uses only the softmax over the voxels, so the
+                                logits may differ from the true ones by a constant per
+                                (t, k): out_conv's bias is then not added (matmul convs, no
+                                jointwise skip), which the sampler uses.
   regression representation ("w/o space dist" ablation):
     x_t  f32[B, T, K, 3]        noisy joint coordinates (diffusion units)
     ->   f32[B, T, K, 3]        predicted clean coordinates (same units).
@@ -93,11 +97,14 @@ class Denoiser(nn.Module):
 
   @nn.compact
   def __call__(self, x_t: jax.Array, t: jax.Array, uiv: jax.Array, text: jax.Array, *,
-               train: bool, return_logits: bool = False, channels_last: bool = False) -> jax.Array:
+               train: bool, return_logits: bool = False, channels_last: bool = False,
+               softmax_only: bool = False) -> jax.Array:
     cfg = self.config
     if channels_last and not (return_logits and cfg.representation == "heatmap"):
       raise ValueError("Denoiser: channels_last=True needs return_logits=True and representation='heatmap', "
                        f"got return_logits={return_logits}, representation={cfg.representation!r}")
+    if softmax_only and cfg.representation != "heatmap":
+      raise ValueError(f"Denoiser: softmax_only=True needs representation='heatmap', got {cfg.representation!r}")
     self.check_inputs(x_t, t, uiv, text, channels_last)
     dtype = cfg.compute_dtype
     emb = TimeTextEmbedding(cfg.time_dim, name="embed")(t, text)
@@ -106,7 +113,13 @@ class Denoiser(nn.Module):
     if cfg.representation == "heatmap":
       x_folded = x_t if channels_last else fold_motion(x_t)
       h = self._unet(x_folded.astype(dtype), emb, conds, train)
-      logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(h)
+      # softmax_only: the caller takes only the softmax over the voxels of each channel, which a
+      # per-channel constant does not change, so out_conv's bias (one) is left out where nothing
+      # after it is non-linear in the logits (the jointwise skip's blend is): an add fewer in
+      # the passes over the T*K volumes (the DDIM call 2.38 -> 1.81 s, docs/benchmarks.md).
+      drop_bias = softmax_only and cfg.conv_impl == "matmul" and cfg.input_skip != "jointwise"
+      logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(
+          h, bias=not drop_bias)
       if cfg.input_skip_likelihood:  # the U-Net's logits become the prior of the joint's posterior
         logits = logits.astype(jnp.float32) + likelihood_logits(
             x_folded, t, grid_shape=cfg.grid_shape, sigma=cfg.likelihood_sigma,
