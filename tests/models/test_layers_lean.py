@@ -110,7 +110,9 @@ def test_im2col_weight_gradient_by_slabs(monkeypatch, c_in, c_out, kernel, strid
       a, b, (stride,) * 3, ((p, p),) * 3, dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest")))
   ours = lambda a, b: jnp.sum(jnp.sin(conv3d_matmul(a, b, stride)))  # noqa: E731
   jaxpr = str(jax.make_jaxpr(jax.grad(ours, 1))(x, w))
-  assert "scan" in jaxpr  # the slab loop ran
+  out = tuple((n + 2 * p - kernel) // stride + 1 for n in shape[1:])
+  slab = re.compile(r"f32\[%d,(\d+),%d,%d,%d\]" % (shape[0], out[1], out[2], kernel ** 3 * c_in))
+  assert any(int(n) < out[0] for n in slab.findall(jaxpr))  # the slab loop ran: columns of fewer planes
   for g, r in zip(jax.grad(ours, (0, 1))(x, w), jax.grad(ref, (0, 1))(x, w)):
     np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(r))))
 
@@ -153,7 +155,8 @@ def test_looped_shift_sum_with_strides(c_in, c_out, kernel, stride, shape):
   ref = lambda a, b: jax.lax.conv_general_dilated(  # noqa: E731
       a, b, (stride,) * 3, ((p, p),) * 3, dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest")
   ours = lambda a, b: conv3d_matmul(a, b, stride)  # noqa: E731
-  assert "scan" in str(jax.make_jaxpr(ours)(x, w))  # the looped shift-sum ran (fori_loop -> scan)
+  product = "f32[" + ",".join(str(d) for d in shape + (kernel ** 3 * c_out,)) + "]"
+  assert product in str(jax.make_jaxpr(ours)(x, w))  # the shift-sum form ran: x @ [C_in, k^3 C_out]
   want = ref(x, w)
   np.testing.assert_allclose(ours(x, w), want, atol=1e-5 * float(jnp.max(jnp.abs(want))))
   ct = jax.random.normal(jax.random.key(2), want.shape)

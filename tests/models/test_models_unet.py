@@ -246,7 +246,6 @@ def test_softmax_only_leaves_out_the_out_conv_bias_and_keeps_the_softmax():
   convolutions, or a jointwise skip (not shift-invariant), the logits are the true ones."""
   cfg = dataclasses.replace(MICRO, conv_impl="matmul")
   variables = init_params(cfg, jax.random.key(0))
-  variables = jax.tree_util.tree_map(lambda a: a, variables)
   bias = 3.0 + jnp.arange(cfg.motion_channels, dtype=jnp.float32)  # large, distinct per channel
   variables["params"]["out_conv"]["conv"]["bias"] = bias
   inputs = make_inputs(cfg, 2)
@@ -273,6 +272,6 @@ def test_softmax_only_leaves_out_the_out_conv_bias_and_keeps_the_softmax():
 
   np.testing.assert_array_equal(skip_logits(softmax_only=True), skip_logits())
   reg = dataclasses.replace(MICRO, representation="regression")
+  reg_inputs = make_inputs(reg, 1)
   with pytest.raises(ValueError, match="softmax_only=True needs representation='heatmap'"):
-    reg_inputs = make_inputs(reg, 1)
     Denoiser(reg).init(jax.random.key(0), *reg_inputs, train=False, softmax_only=True)

@@ -268,9 +268,9 @@ def _im2col_fwd(x, geometry):
 
 
 def _im2col_bwd(geometry, _, g):
-  c = g.shape[-1] // geometry[0] ** 3
-  g = g.reshape(g.shape[:4] + (geometry[0] ** 3, c))
-  k, stride, spatial, out_shape = geometry
+  k, spatial = geometry[0], geometry[2]
+  c = g.shape[-1] // k ** 3
+  g = g.reshape(g.shape[:4] + (k ** 3, c))
 
   def body(t, acc):
     gt = jax.lax.dynamic_index_in_dim(g, t, axis=4, keepdims=False)
@@ -409,7 +409,7 @@ def _shift_sum_fwd(y, geometry):
 
 
 def _shift_sum_bwd(geometry, _, g):
-  k, stride, spatial, out_shape = geometry
+  k, spatial = geometry[0], geometry[2]
   gbig = _adjoint_source(g, geometry)
 
   def body(t, out):
