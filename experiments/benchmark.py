@@ -8,6 +8,8 @@ Suites (each prints ratios against a reference measured in the same run):
   step   paper_w16 full training step, faithful vs optimised, and DDIM.
   gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
          latency: the prepared one-shot run for a lent accelerator.
+  floor  the training step against its matrix-product floor: every product of the compiled
+         step (loop trip counts included) timed alone on this machine, step / floor.
   official  ours against the official PyTorch code (--src=DIR, the user's checkout) in one
          invocation, alternating fresh processes: paper_w16 step and DDIM call.
 
@@ -20,13 +22,14 @@ Examples:
   python -m experiments.benchmark train --scales=tiny --steps=3
   python -m experiments.benchmark step --compile-only
   python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5
+  python -m experiments.benchmark floor --scale=paper_w16 --batch=2
 """
 from __future__ import annotations
 
 import importlib
 import sys
 
-SUITES = ("ops", "model", "train", "data", "step", "gpu", "official")
+SUITES = ("ops", "model", "train", "data", "step", "gpu", "floor", "official")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -171,6 +171,9 @@ def test_official_command_on_a_stand_in(tmp_path):
   from experiments import _glibc
   assert (_glibc.TUNABLE in data["meta"]["glibc_tunables"]) == _glibc.wanted(
       {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"})
+  # the machine the figures come from
+  from experiments.benchmarks import _measure
+  assert data["meta"]["cpu_model"] == _measure.cpu_model() and data["meta"]["cpu_model"] in proc.stdout
   for r in records:
     assert r["glibc_tunables"] == data["meta"]["glibc_tunables"], r
     assert r["maxrss_bytes"] > 50e6 and r["median_s"] > 0 and r["load_before"]

@@ -23,6 +23,25 @@ def _status_kib(field: str) -> int:
   raise RuntimeError(f"{field} not found in /proc/self/status")
 
 
+def cpu_model(path: str = "/proc/cpuinfo") -> str:
+  """The CPU the figures come from, e.g. 'AMD EPYC (family 25, model 1; avx2)': /proc/cpuinfo's
+  first processor (model name, family, model, and which of avx2 / avx512f / amx_tile it has),
+  or platform.processor() where that file does not exist."""
+  try:
+    with open(path) as f:
+      block = f.read().split("\n\n")[0]
+  except OSError:
+    import platform
+    return platform.processor() or "unknown"
+  fields = {}
+  for line in block.splitlines():
+    key, _, value = line.partition(":")
+    fields.setdefault(key.strip(), value.strip())
+  flags = fields.get("flags", "").split()
+  isa = ", ".join(f for f in ("avx2", "avx512f", "amx_tile") if f in flags) or "no avx2"
+  return f"{fields.get('model name', 'unknown')} (family {fields.get('cpu family', '?')}, model {fields.get('model', '?')}; {isa})"
+
+
 def reset_peak() -> None:
   with open("/proc/self/clear_refs", "w") as f:
     f.write("5")

@@ -182,7 +182,8 @@ def summarise(results: list[dict]) -> dict:
 
 
 def markdown(summary: dict, meta: dict) -> str:
-  lines = [f"official benchmark ({meta['date']}, scale {meta['scale']}, {meta['rounds']} round(s) alternating "
+  lines = [f"official benchmark ({meta['date']}, {meta.get('cpu_model', '?')}, {meta.get('cpus', '?')} CPUs, "
+           f"scale {meta['scale']}, {meta['rounds']} round(s) alternating "
            f"official / ours in fresh processes; load average {meta['load_before']} before, {meta['load_after']} after; "
            f"official: torch {meta.get('torch', '?')}, {meta.get('threads', '?')} threads; ours: jax {meta.get('jax', '?')}; "
            f"both: GLIBC_TUNABLES={meta.get('glibc_tunables') or '(none)'})",
@@ -232,6 +233,7 @@ def main(argv=None) -> int:
   _, _, frames, grid, width = SCALES[a.scale]
   meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "scale": a.scale,
           "rounds": a.rounds, "batch": a.batch, "load_before": _loadavg(), "cpus": os.cpu_count(),
+          "cpu_model": _measure.cpu_model(),
           # both sides' workers inherit this process's environment (e.g. the huge-page tunable of
           # experiments/_glibc.py; UNIINTER_MALLOC_DEFAULTS=0 runs both without it)
           "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""), "xla_flags": os.environ.get("XLA_FLAGS", "")}

@@ -1,0 +1,276 @@
+"""The training step against its matrix-product floor on this machine, in one run.
+
+`python -m experiments.benchmark floor [--scale paper_w16] [--batch 2] [--steps 3]`
+
+1. Compiles the real training step (the `official` benchmark's build: the unified config at the
+   scale, the config's `auto` switches) and reads its optimised HLO (`compiled.as_text()`).
+2. Counts every matrix product in it (`dot`, also inside fusions and loop bodies), multiplying
+   by the known trip counts of the enclosing while loops (`matmul_records`). Convolution ops
+   (the faithful `conv_impl="xla"` path) are counted too, but not timed.
+3. Times each distinct product shape on its own (`lax.dot_general`, same operand shapes and
+   dimension numbers, jitted, best of `--repeats`): the GEMM floor is the sum over the program's
+   products of count x that time. This is the time the step would take if it did nothing but
+   its matrix products, each at the rate this machine's XLA:CPU reaches on that shape alone.
+4. Times the step itself (one warm-up, then `--steps`) and prints step / floor, the time that
+   is not matrix products, and the products by total time.
+
+Operand layouts inside the program may differ from the stand-alone products', so a product
+inside the step can run slower or faster than its stand-alone time; the floor is an estimate
+at the machine's own rates, measured in the same run, not a bound proved. docs/benchmarks.md,
+"Full training step", records the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import statistics
+import sys
+import time
+from collections import Counter, defaultdict
+
+from experiments.benchmarks import _measure
+
+_HEADER = re.compile(r"^(ENTRY )?%?([\w.\-]+) \(")
+_DEF = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (\w+)\[([\d,]*)\]")
+_OP = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = \S+ ([\w\-]+)\(")   # array-shaped ops (dot, convolution)
+_WHILE = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*? while\(")       # tuple-shaped
+_DTYPES = {"f32": "float32", "bf16": "bfloat16", "f16": "float16", "f64": "float64"}
+
+
+def _computations(text: str) -> tuple[dict, str]:
+  """{computation name: its instruction lines} and the entry computation's name."""
+  comps, cur, entry = {}, None, None
+  for line in text.split("\n"):
+    if not line.startswith(" ") and line.rstrip().endswith("{"):
+      m = _HEADER.match(line)
+      if m:
+        cur = m.group(2)
+        comps[cur] = []
+        if m.group(1):
+          entry = cur
+        continue
+    if cur is not None and line.startswith(" "):
+      comps[cur].append(line)
+  if entry is None:
+    raise ValueError("hlo text: no ENTRY computation found (expected the text of an HLO module)")
+  return comps, entry
+
+
+def _multiplicities(comps: dict, entry: str) -> tuple[Counter, list]:
+  """How many times each computation runs per call of the entry (while bodies by their known
+  trip count, conditions one more; fusions and calls once; every branch of a conditional
+  once, as if each ran: an upper bound there), and the while ops without a known trip count
+  (their bodies counted once)."""
+  edges, unknown = defaultdict(list), []
+  for name, lines in comps.items():
+    for line in lines:
+      op = _WHILE.match(line)
+      if op:
+        body = re.search(r"body=%?([\w.\-]+)", line).group(1)
+        trip = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
+        if trip is None:
+          unknown.append(op.group(1))
+        edges[name].append((body, int(trip.group(1)) if trip else 1))
+        cond = re.search(r"condition=%?([\w.\-]+)", line)
+        if cond:
+          edges[name].append((cond.group(1), int(trip.group(1)) + 1 if trip else 1))
+        continue
+      for m in re.finditer(r"(?:calls|to_apply)=%?([\w.\-]+)", line):
+        edges[name].append((m.group(1), 1))
+      branches = re.search(r"branch_computations=\{([^}]*)\}", line)
+      if branches:
+        edges[name] += [(b.strip().lstrip("%"), 1) for b in branches.group(1).split(",") if b.strip()]
+  mult = Counter()
+
+  def walk(name, k):
+    mult[name] += k
+    for child, n in edges.get(name, ()):
+      walk(child, k * n)
+
+  walk(entry, 1)
+  return mult, unknown
+
+
+def _dims(line: str, key: str) -> tuple[int, ...]:
+  m = re.search(key + r"=\{([\d,]*)\}", line)
+  return tuple(int(d) for d in m.group(1).split(",") if d) if m else ()
+
+
+def matmul_records(text: str) -> tuple[list[dict], list]:
+  """The matrix products and convolutions of an optimised HLO module's text.
+
+  Returns (records, while ops without a known trip count). Each record: name, computation,
+  op ("dot" / "convolution"), dtype, lhs and rhs shapes, contracting and batch dimensions
+  (dots), count (runs per call of the module) and flops (per run: 2 x output elements x
+  contracted size).
+  """
+  comps, entry = _computations(text)
+  mult, unknown = _multiplicities(comps, entry)
+  records = []
+  for comp, lines in comps.items():
+    if mult[comp] == 0:
+      continue
+    shapes = {}
+    for line in lines:
+      d = _DEF.match(line)
+      if d:
+        shapes[d.group(1)] = (d.group(2), tuple(int(x) for x in d.group(3).split(",") if x))
+    for line in lines:
+      op = _OP.match(line)
+      if not op or op.group(2) not in ("dot", "convolution"):
+        continue
+      name, kind = op.group(1), op.group(2)
+      dtype, out = shapes[name]
+      args = re.search(kind + r"\(([^)]*)\)", line).group(1)
+      lhs_name, rhs_name = re.findall(r"%([\w.\-]+)", args)[:2]
+      lhs, rhs = shapes[lhs_name][1], shapes[rhs_name][1]
+      rec = {"name": name, "computation": comp, "op": kind, "dtype": dtype, "lhs": lhs, "rhs": rhs, "out": out,
+             "count": mult[comp]}
+      if kind == "dot":
+        rec["lhs_contracting"] = _dims(line, "lhs_contracting_dims")
+        rec["rhs_contracting"] = _dims(line, "rhs_contracting_dims")
+        rec["lhs_batch"] = _dims(line, "lhs_batch_dims")
+        rec["rhs_batch"] = _dims(line, "rhs_batch_dims")
+        contracted = math.prod(lhs[d] for d in rec["lhs_contracting"])
+      else:
+        labels = re.search(r"dim_labels=\w+_(\w+)->", line).group(1)
+        window = re.search(r"window=\{size=([\dx]+)", line)
+        contracted = rhs[labels.index("i")] * (math.prod(int(s) for s in window.group(1).split("x")) if window else 1)
+      rec["flops"] = 2 * math.prod(out) * contracted
+      records.append(rec)
+  return records, unknown
+
+
+def _shape_key(rec: dict) -> tuple:
+  return (rec["dtype"], rec["lhs"], rec["rhs"], rec["lhs_contracting"], rec["rhs_contracting"], rec["lhs_batch"],
+          rec["rhs_batch"])
+
+
+def time_product(key: tuple, repeats: int, flops: int | None = None) -> float:
+  """Best-of-`repeats` seconds of one stand-alone `lax.dot_general` of this shape.
+
+  With `flops` (one product's), a small product runs n times in one jitted `fori_loop` (n up
+  to 64 while n x flops <= 25 GFLOP; each iteration writes the loop index into one element of
+  the left operand, so no iteration can be hoisted or dropped), and the time is divided by n:
+  the dispatch of a call (a few hundred microseconds) is not charged to each product, and the
+  operands stay in cache between products, as a loop body's tiles do inside the step."""
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+  dtype, lhs, rhs, lc, rc, lb, rb = key
+  if dtype not in _DTYPES:
+    raise ValueError(f"time_product: expected a floating dtype {tuple(_DTYPES)}, got {dtype!r}")
+  dtype = _DTYPES[dtype]
+  n = 1 if not flops else max(1, min(64, int(25e9 // flops)))
+  rng = np.random.default_rng(0)
+  a = jnp.asarray(rng.standard_normal(lhs, np.float32), dtype)
+  b = jnp.asarray(rng.standard_normal(rhs, np.float32), dtype)
+  dot = lambda x, y: jax.lax.dot_general(x, y, ((lc, rc), (lb, rb)))  # noqa: E731
+
+  def body(i, carry):
+    x, _ = carry
+    x = jax.lax.dynamic_update_slice(x, jnp.full((1,) * x.ndim, i, x.dtype), (0,) * x.ndim)
+    return x, dot(x, b)
+
+  def repeated(x, y):
+    if n == 1:
+      return dot(x, y)
+    return jax.lax.fori_loop(0, n, body, (x, jnp.zeros(jax.eval_shape(dot, x, y).shape, x.dtype)))[1]
+
+  fn = jax.jit(repeated)
+  jax.block_until_ready(fn(a, b))
+  best = math.inf
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(a, b))
+    best = min(best, time.perf_counter() - t0)
+  return best / n
+
+
+def floor_table(records: list[dict], repeats: int) -> list[dict]:
+  """Products grouped by shape, each timed alone: rows with count, GFLOP, seconds per call and
+  in total (count x per call), and the rate; sorted by total time."""
+  groups = defaultdict(list)
+  for rec in records:
+    if rec["op"] == "dot":
+      groups[_shape_key(rec)].append(rec)
+  rows = []
+  for key, recs in groups.items():
+    per_call = time_product(key, repeats, recs[0]["flops"])
+    count = sum(r["count"] for r in recs)
+    flops = sum(r["flops"] * r["count"] for r in recs)
+    rows.append({"lhs": list(key[1]), "rhs": list(key[2]), "contracting": [list(key[3]), list(key[4])],
+                 "batch": [list(key[5]), list(key[6])], "dtype": key[0], "count": count, "gflop": flops / 1e9,
+                 "per_call_s": per_call, "total_s": per_call * count,
+                 "gflops_per_s": flops / count / per_call / 1e9})
+  rows.sort(key=lambda r: -r["total_s"])
+  return rows
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(prog="python -m experiments.benchmark floor", description=__doc__.splitlines()[0])
+  p.add_argument("--scale", default="paper_w16", choices=("paper_w16", "tiny"))
+  p.add_argument("--batch", type=int, default=2)
+  p.add_argument("--steps", type=int, default=3, help="timed steps after one warm-up")
+  p.add_argument("--repeats", type=int, default=3, help="stand-alone runs per product shape (best taken)")
+  p.add_argument("--top", type=int, default=12, help="product shapes listed")
+  p.add_argument("--json", help="also write the figures here")
+  a = p.parse_args(argv)
+  for name in ("batch", "steps", "repeats"):
+    if getattr(a, name) < 1:
+      p.error(f"--{name}: expected >= 1, got {getattr(a, name)}")
+  import jax
+  from experiments.benchmarks import official
+  from experiments.benchmarks import step as step_bench
+  from uniinter_jax.train import create_state, make_train_step
+  from uniinter_jax.train import memory as memory_lib
+  setup, config, impl = official.build(a.scale, a.batch)
+  state = jax.jit(lambda: create_state(setup, 0))()
+  batch = step_bench._batch(config, a.batch)
+  fn = jax.jit(make_train_step(setup, num_microbatches=impl["num_microbatches"]), donate_argnums=0)
+  t0 = time.perf_counter()
+  compiled = fn.lower(state, batch).compile()
+  compile_s = time.perf_counter() - t0
+  records, unknown = matmul_records(compiled.as_text())
+  memory_lib.release_free_heap()
+  times = []
+  for i in range(a.steps + 1):
+    t0 = time.perf_counter()
+    state, metrics = compiled(state, batch)
+    jax.block_until_ready(metrics)
+    if i:
+      times.append(time.perf_counter() - t0)
+  step_s = statistics.median(times)
+  del state, compiled
+  rows = floor_table(records, a.repeats)
+  floor_s = sum(r["total_s"] for r in rows)
+  dot_gflop = sum(r["gflop"] for r in rows)
+  conv_gflop = sum(r["flops"] * r["count"] for r in records if r["op"] == "convolution") / 1e9
+  cpu = _measure.cpu_model()
+  out = {"scale": a.scale, "batch": a.batch, "backend": jax.default_backend(), "cpu_model": cpu, "implementation": impl,
+         "compile_s": compile_s, "step_times_s": times, "step_median_s": step_s, "matmul_gflop": dot_gflop,
+         "conv_gflop_untimed": conv_gflop, "gemm_floor_s": floor_s, "loops_without_trip_count": unknown,
+         "products": rows}
+  print(f"# {a.scale} training step, batch {a.batch}, {jax.default_backend()} ({cpu}): compile {compile_s:.1f} s")
+  print(f"step median {step_s:.2f} s ({', '.join(f'{t:.2f}' for t in times)}); matrix products "
+        f"{dot_gflop:.1f} GFLOP in {sum(r['count'] for r in rows)} calls of {len(rows)} shapes")
+  print(f"GEMM floor (each product at its stand-alone time) {floor_s:.2f} s = {dot_gflop / floor_s:.0f} GFLOP/s; "
+        f"step / floor {step_s / floor_s:.2f}x; not matrix products {step_s - floor_s:.2f} s")
+  if conv_gflop:
+    print(f"convolution ops (not timed): {conv_gflop:.1f} GFLOP")
+  if unknown:
+    print(f"while loops without a known trip count (counted once): {len(unknown)}")
+  print("\n| lhs | rhs | contracting | count | GFLOP | per call | total | GFLOP/s |\n|---|---|---|---|---|---|---|---|")
+  for r in rows[:a.top]:
+    print(f"| {r['lhs']} | {r['rhs']} | {r['contracting'][0]} x {r['contracting'][1]} | {r['count']} | "
+          f"{r['gflop']:.1f} | {r['per_call_s'] * 1e3:.2f} ms | {r['total_s']:.3f} s | {r['gflops_per_s']:.0f} |")
+  if a.json:
+    with open(a.json, "w") as f:
+      json.dump(out, f, indent=2)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
