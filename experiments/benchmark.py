@@ -8,8 +8,9 @@ Suites (each prints ratios against a reference measured in the same run):
   step   paper_w16 full training step, faithful vs optimised, and DDIM.
   gpu    the paper preset's bf16 + remat step at the largest batch that fits, MFU, DDIM
          latency: the prepared one-shot run for a lent accelerator.
-  floor  the training step against its matrix-product floor: every product of the compiled
-         step (loop trip counts included) timed alone on this machine, step / floor.
+  floor  the training step (or, --case=ddim, a DDIM sample) against its matrix-product floor:
+         every product of the compiled program (loop trip counts included) timed alone on
+         this machine, program / floor.
   official  ours against the official PyTorch code (--src=DIR, the user's checkout) in one
          invocation, alternating fresh processes: paper_w16 step and DDIM call.
 
@@ -23,6 +24,7 @@ Examples:
   python -m experiments.benchmark step --compile-only
   python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5
   python -m experiments.benchmark floor --scale=paper_w16 --batch=2
+  python -m experiments.benchmark floor --case=ddim --ddim-steps=5
 """
 from __future__ import annotations
 

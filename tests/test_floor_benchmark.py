@@ -74,7 +74,7 @@ def test_floor_command_on_the_tiny_step(tmp_path):
          "--repeats=1", f"--json={out}"]
   proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
   assert proc.returncode == 0, proc.stderr[-3000:]
-  assert "step / floor" in proc.stdout
+  assert "program / floor" in proc.stdout and "training step" in proc.stdout
   rep = json.loads(out.read_text())
   rows = rep["products"]
   assert rep["cpu_model"] == _measure.cpu_model() and rep["cpu_model"] in proc.stdout
@@ -84,13 +84,33 @@ def test_floor_command_on_the_tiny_step(tmp_path):
   assert all(r["total_s"] == pytest.approx(r["per_call_s"] * r["count"]) for r in rows)
   assert [r["total_s"] for r in rows] == sorted((r["total_s"] for r in rows), reverse=True)
   # the tiny step's forward and backward: at least the 352-channel output conv's three products
-  assert sum(r["count"] for r in rows) >= 3 and rep["step_median_s"] > 0
+  assert sum(r["count"] for r in rows) >= 3 and rep["median_s"] > 0 and rep["case"] == "step"
+
+
+def test_floor_command_on_the_tiny_ddim_sample(tmp_path):
+  out = tmp_path / "floor.json"
+  cmd = [sys.executable, "-m", "experiments.benchmark", "floor", "--case=ddim", "--scale=tiny", "--ddim-steps=3",
+         "--steps=1", "--repeats=1", f"--json={out}"]
+  proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  rep = json.loads(out.read_text())
+  assert rep["case"] == "ddim" and rep["batch"] == 1 and rep["loops_without_trip_count"] == []
+  # the scan runs the denoiser once per step: the per-call figures are the sample's over 3
+  assert rep["per_call_s"] == pytest.approx(rep["median_s"] / 3)
+  assert rep["floor_per_call_s"] == pytest.approx(rep["gemm_floor_s"] / 3)
+  assert rep["matmul_gflop_per_call"] == pytest.approx(rep["matmul_gflop"] / 3)
+  # forward only (no gradient products): the 352-channel output conv's product once a call
+  out_conv = [r for r in rep["products"] if 352 in r["rhs"] and 432 in r["lhs"]]
+  assert out_conv and sum(r["count"] for r in out_conv) == 3
+  assert "per denoiser call" in proc.stdout
 
 
 def test_floor_flags_are_checked():
-  proc = subprocess.run([sys.executable, "-m", "experiments.benchmark", "floor", "--steps=0"], capture_output=True,
-                        text=True, timeout=120)
-  assert proc.returncode == 2 and "--steps: expected >= 1, got 0" in proc.stderr
+  for flag, message in (("--steps=0", "--steps: expected >= 1, got 0"),
+                        ("--ddim-steps=0", "--ddim-steps: expected >= 1, got 0")):
+    proc = subprocess.run([sys.executable, "-m", "experiments.benchmark", "floor", flag], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and message in proc.stderr
 
 
 def test_cpu_model_reads_the_first_processor(tmp_path):

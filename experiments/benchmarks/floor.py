@@ -1,9 +1,10 @@
 """The training step against its matrix-product floor on this machine, in one run.
 
-`python -m experiments.benchmark floor [--scale paper_w16] [--batch 2] [--steps 3]`
+`python -m experiments.benchmark floor [--case step|ddim] [--scale paper_w16] [--batch 2] [--steps 3]`
 
 1. Compiles the real training step (the `official` benchmark's build: the unified config at the
-   scale, the config's `auto` switches) and reads its optimised HLO (`compiled.as_text()`).
+   scale, the config's `auto` switches), or with `--case ddim` the `official` benchmark's DDIM
+   sample of `--ddim-steps` denoiser calls, and reads its optimised HLO (`compiled.as_text()`).
 2. Counts every matrix product in it (`dot`, also inside fusions and loop bodies), multiplying
    by the known trip counts of the enclosing while loops (`matmul_records`). Convolution ops
    (the faithful `conv_impl="xla"` path) are counted too, but not timed.
@@ -11,8 +12,9 @@
    dimension numbers, jitted, best of `--repeats`): the GEMM floor is the sum over the program's
    products of count x that time. This is the time the step would take if it did nothing but
    its matrix products, each at the rate this machine's XLA:CPU reaches on that shape alone.
-4. Times the step itself (one warm-up, then `--steps`) and prints step / floor, the time that
-   is not matrix products, and the products by total time.
+4. Times the program itself (one warm-up, then `--steps` runs) and prints program / floor, the
+   time that is not matrix products (for DDIM also per denoiser call), and the products by
+   total time.
 
 Operand layouts inside the program may differ from the stand-alone products', so a product
 inside the step can run slower or faster than its stand-alone time; the floor is an estimate
@@ -209,60 +211,90 @@ def floor_table(records: list[dict], repeats: int) -> list[dict]:
   return rows
 
 
-def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="python -m experiments.benchmark floor", description=__doc__.splitlines()[0])
-  p.add_argument("--scale", default="paper_w16", choices=("paper_w16", "tiny"))
-  p.add_argument("--batch", type=int, default=2)
-  p.add_argument("--steps", type=int, default=3, help="timed steps after one warm-up")
-  p.add_argument("--repeats", type=int, default=3, help="stand-alone runs per product shape (best taken)")
-  p.add_argument("--top", type=int, default=12, help="product shapes listed")
-  p.add_argument("--json", help="also write the figures here")
-  a = p.parse_args(argv)
-  for name in ("batch", "steps", "repeats"):
-    if getattr(a, name) < 1:
-      p.error(f"--{name}: expected >= 1, got {getattr(a, name)}")
+def _program(a):
+  """(label, compile seconds, compiled program, run() -> seconds of one run, denoiser calls per
+  run, implementation): the training step (one run = one step) or one DDIM sample of
+  --ddim-steps denoiser calls (one run = a sample; per call = per sample / --ddim-steps)."""
   import jax
   from experiments.benchmarks import official
   from experiments.benchmarks import step as step_bench
   from uniinter_jax.train import create_state, make_train_step
-  from uniinter_jax.train import memory as memory_lib
+  if a.case == "ddim":
+    setup, _, impl = official.build(a.scale, 1)
+    compile_s, sample, compiled = step_bench.ddim_program(setup, a.ddim_steps, return_compiled=True)
+
+    def run():
+      t0 = time.perf_counter()
+      sample()
+      return time.perf_counter() - t0
+
+    return f"DDIM sample of {a.ddim_steps} denoiser calls, batch 1", compile_s, compiled, run, a.ddim_steps, impl
   setup, config, impl = official.build(a.scale, a.batch)
-  state = jax.jit(lambda: create_state(setup, 0))()
+  holder = {"state": jax.jit(lambda: create_state(setup, 0))()}
   batch = step_bench._batch(config, a.batch)
   fn = jax.jit(make_train_step(setup, num_microbatches=impl["num_microbatches"]), donate_argnums=0)
   t0 = time.perf_counter()
-  compiled = fn.lower(state, batch).compile()
+  compiled = fn.lower(holder["state"], batch).compile()
   compile_s = time.perf_counter() - t0
+
+  def run():
+    t0 = time.perf_counter()
+    holder["state"], metrics = compiled(holder["state"], batch)
+    jax.block_until_ready(metrics)
+    return time.perf_counter() - t0
+
+  return f"training step, batch {a.batch}", compile_s, compiled, run, 1, impl
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(prog="python -m experiments.benchmark floor", description=__doc__.splitlines()[0])
+  p.add_argument("--case", default="step", choices=("step", "ddim"),
+                 help="the training step, or one DDIM sample (figures per denoiser call)")
+  p.add_argument("--scale", default="paper_w16", choices=("paper_w16", "tiny"))
+  p.add_argument("--batch", type=int, default=2, help="training batch (the DDIM case is batch 1)")
+  p.add_argument("--ddim-steps", type=int, default=5, help="denoiser calls of the DDIM sample")
+  p.add_argument("--steps", type=int, default=3, help="timed runs (steps, or samples) after one warm-up")
+  p.add_argument("--repeats", type=int, default=3, help="stand-alone runs per product shape (best taken)")
+  p.add_argument("--top", type=int, default=12, help="product shapes listed")
+  p.add_argument("--json", help="also write the figures here")
+  a = p.parse_args(argv)
+  for name in ("batch", "ddim_steps", "steps", "repeats"):
+    if getattr(a, name) < 1:
+      p.error(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(a, name)}")
+  import jax
+  from uniinter_jax.train import memory as memory_lib
+  label, compile_s, compiled, run, per, impl = _program(a)
   records, unknown = matmul_records(compiled.as_text())
   memory_lib.release_free_heap()
-  times = []
-  for i in range(a.steps + 1):
-    t0 = time.perf_counter()
-    state, metrics = compiled(state, batch)
-    jax.block_until_ready(metrics)
-    if i:
-      times.append(time.perf_counter() - t0)
-  step_s = statistics.median(times)
-  del state, compiled
+  run()  # warm-up
+  times = [run() for _ in range(a.steps)]
+  median_s = statistics.median(times)
+  del compiled, run
   rows = floor_table(records, a.repeats)
   floor_s = sum(r["total_s"] for r in rows)
   dot_gflop = sum(r["gflop"] for r in rows)
   conv_gflop = sum(r["flops"] * r["count"] for r in records if r["op"] == "convolution") / 1e9
   cpu = _measure.cpu_model()
-  out = {"scale": a.scale, "batch": a.batch, "backend": jax.default_backend(), "cpu_model": cpu, "implementation": impl,
-         "compile_s": compile_s, "step_times_s": times, "step_median_s": step_s, "matmul_gflop": dot_gflop,
-         "conv_gflop_untimed": conv_gflop, "gemm_floor_s": floor_s, "loops_without_trip_count": unknown,
-         "products": rows}
-  print(f"# {a.scale} training step, batch {a.batch}, {jax.default_backend()} ({cpu}): compile {compile_s:.1f} s")
-  print(f"step median {step_s:.2f} s ({', '.join(f'{t:.2f}' for t in times)}); matrix products "
+  out = {"case": a.case, "scale": a.scale, "batch": 1 if a.case == "ddim" else a.batch, "backend": jax.default_backend(),
+         "cpu_model": cpu, "implementation": impl, "compile_s": compile_s, "times_s": times, "median_s": median_s,
+         "matmul_gflop": dot_gflop, "conv_gflop_untimed": conv_gflop, "gemm_floor_s": floor_s,
+         "loops_without_trip_count": unknown, "products": rows}
+  if a.case == "ddim":
+    out.update(ddim_steps=a.ddim_steps, per_call_s=median_s / per, floor_per_call_s=floor_s / per,
+               matmul_gflop_per_call=dot_gflop / per)
+  print(f"# {a.scale} {label}, {jax.default_backend()} ({cpu}): compile {compile_s:.1f} s")
+  print(f"median {median_s:.2f} s ({', '.join(f'{t:.2f}' for t in times)}); matrix products "
         f"{dot_gflop:.1f} GFLOP in {sum(r['count'] for r in rows)} calls of {len(rows)} shapes")
   print(f"GEMM floor (each product at its stand-alone time) {floor_s:.2f} s = {dot_gflop / floor_s:.0f} GFLOP/s; "
-        f"step / floor {step_s / floor_s:.2f}x; not matrix products {step_s - floor_s:.2f} s")
+        f"program / floor {median_s / floor_s:.2f}x; not matrix products {median_s - floor_s:.2f} s")
+  if a.case == "ddim":
+    print(f"per denoiser call: {median_s / per:.3f} s, floor {floor_s / per:.3f} s, "
+          f"{dot_gflop / per:.1f} GFLOP")
   if conv_gflop:
     print(f"convolution ops (not timed): {conv_gflop:.1f} GFLOP")
   if unknown:
     print(f"while loops without a known trip count (counted once): {len(unknown)}")
-  print("\n| lhs | rhs | contracting | count | GFLOP | per call | total | GFLOP/s |\n|---|---|---|---|---|---|---|---|")
+  print("\n| lhs | rhs | contracting | count | GFLOP | alone, each | total | GFLOP/s |\n|---|---|---|---|---|---|---|---|")
   for r in rows[:a.top]:
     print(f"| {r['lhs']} | {r['rhs']} | {r['contracting'][0]} x {r['contracting'][1]} | {r['count']} | "
           f"{r['gflop']:.1f} | {r['per_call_s'] * 1e3:.2f} ms | {r['total_s']:.3f} s | {r['gflops_per_s']:.0f} |")

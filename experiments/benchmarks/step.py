@@ -78,11 +78,11 @@ def _batch(config, batch: int):
   return {k: host[k] for k in DEVICE_KEYS if k in host}
 
 
-def ddim_program(setup, ddim_steps: int):
+def ddim_program(setup, ddim_steps: int, return_compiled: bool = False):
   """(compile seconds, run): one DDIM sample of `ddim_steps` denoiser calls with `setup`'s model
   (initial parameters, empty conditions), decoded to joints, jitted as one scan: the sampler's
   own path (`generate.sample_joints`, what `Generator.sample` runs per pair); run() samples and
-  blocks."""
+  blocks. return_compiled: also the compiled program, (compile seconds, run, compiled)."""
   import jax
   import jax.numpy as jnp
   from uniinter_jax.generate import sample_joints
@@ -99,7 +99,8 @@ def ddim_program(setup, ddim_steps: int):
   t0 = time.perf_counter()
   compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()
   compile_s = time.perf_counter() - t0
-  return compile_s, lambda: jax.block_until_ready(compiled(variables, uiv, text, jax.random.key(1)))
+  run = lambda: jax.block_until_ready(compiled(variables, uiv, text, jax.random.key(1)))  # noqa: E731
+  return (compile_s, run, compiled) if return_compiled else (compile_s, run)
 
 
 def worker(variant: str, phase: str, batch: int, steps: int, remat: bool, compile_only: bool,
