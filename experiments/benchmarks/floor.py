@@ -1,4 +1,4 @@
-"""The training step against its matrix-product floor on this machine, in one run.
+"""The training step (or a DDIM sample) against its matrix-product floor on this machine, in one run.
 
 `python -m experiments.benchmark floor [--case step|ddim] [--scale paper_w16] [--batch 2] [--steps 3]`
 
@@ -171,14 +171,15 @@ def time_product(key: tuple, repeats: int, flops: int | None = None) -> float:
   b = jnp.asarray(rng.standard_normal(rhs, np.float32), dtype)
   dot = lambda x, y: jax.lax.dot_general(x, y, ((lc, rc), (lb, rb)))  # noqa: E731
 
-  def body(i, carry):
-    x, _ = carry
-    x = jax.lax.dynamic_update_slice(x, jnp.full((1,) * x.ndim, i, x.dtype), (0,) * x.ndim)
-    return x, dot(x, b)
-
-  def repeated(x, y):
+  def repeated(x, y):  # y an argument, not a constant baked into the program
     if n == 1:
       return dot(x, y)
+
+    def body(i, carry):
+      x, _ = carry
+      x = jax.lax.dynamic_update_slice(x, jnp.full((1,) * x.ndim, i, x.dtype), (0,) * x.ndim)
+      return x, dot(x, y)
+
     return jax.lax.fori_loop(0, n, body, (x, jnp.zeros(jax.eval_shape(dot, x, y).shape, x.dtype)))[1]
 
   fn = jax.jit(repeated)
@@ -218,7 +219,6 @@ def _program(a):
   import jax
   from experiments.benchmarks import official
   from experiments.benchmarks import step as step_bench
-  from uniinter_jax.train import create_state, make_train_step
   if a.case == "ddim":
     setup, _, impl = official.build(a.scale, 1)
     compile_s, sample, compiled = step_bench.ddim_program(setup, a.ddim_steps, return_compiled=True)
@@ -230,12 +230,8 @@ def _program(a):
 
     return f"DDIM sample of {a.ddim_steps} denoiser calls, batch 1", compile_s, compiled, run, a.ddim_steps, impl
   setup, config, impl = official.build(a.scale, a.batch)
-  holder = {"state": jax.jit(lambda: create_state(setup, 0))()}
-  batch = step_bench._batch(config, a.batch)
-  fn = jax.jit(make_train_step(setup, num_microbatches=impl["num_microbatches"]), donate_argnums=0)
-  t0 = time.perf_counter()
-  compiled = fn.lower(holder["state"], batch).compile()
-  compile_s = time.perf_counter() - t0
+  state, batch, compiled, compile_s = official.step_program(setup, config, impl, a.batch)
+  holder = {"state": state}
 
   def run():
     t0 = time.perf_counter()

@@ -109,10 +109,24 @@ def build(scale: str, batch: int):
   return setup, config, implementation(config)
 
 
+def step_program(setup, config, impl, batch: int):
+  """(state, batch, compiled step, compile seconds): the initial train state, one batch of the
+  config's loader and `make_train_step` with the implementation's micro-batches, jitted with
+  the state donated, lowered and compiled (timed together)."""
+  import jax
+  from experiments.benchmarks import step as step_bench
+  from uniinter_jax.train import create_state, make_train_step
+  state = jax.jit(lambda: create_state(setup, 0))()
+  b = step_bench._batch(config, batch)
+  fn = jax.jit(make_train_step(setup, num_microbatches=impl["num_microbatches"]), donate_argnums=0)
+  t0 = time.perf_counter()
+  compiled = fn.lower(state, b).compile()
+  return state, b, compiled, time.perf_counter() - t0
+
+
 def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -> dict:
   import jax
   from uniinter_jax.models import count_params
-  from uniinter_jax.train import create_state, make_train_step
   from uniinter_jax.train import memory as memory_lib
   from experiments.benchmarks import step as step_bench
   if case == "ddim":
@@ -122,13 +136,8 @@ def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -
          "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
          "implementation": impl}
   if case == "step":
-    state = jax.jit(lambda: create_state(setup, 0))()
+    state, b, compiled, out["compile_s"] = step_program(setup, config, impl, batch)
     out["params"] = count_params(state.params)
-    b = step_bench._batch(config, batch)
-    fn = jax.jit(make_train_step(setup, num_microbatches=impl["num_microbatches"]), donate_argnums=0)
-    t0 = time.perf_counter()
-    compiled = fn.lower(state, b).compile()
-    out["compile_s"] = time.perf_counter() - t0
     memory_lib.release_free_heap()  # as the trainer does (uniinter_jax.train.loop)
     holder = {"state": state}
 
