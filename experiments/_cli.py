@@ -17,7 +17,7 @@ from absl import flags
 
 CONFIG_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs")
 CONFIG_NAMES = ("hoi", "hhi", "hsi", "unified")
-SCALES = ("tiny", "small", "paper")
+SCALES = ("tiny", "small", "paper", "official")
 DEFAULT_SCALE = "paper"
 # `uniinter_jax.diffusion.SPACINGS`, restated so that --help needs no jax import
 # (tests/test_cli.py checks that the two agree)

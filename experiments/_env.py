@@ -9,4 +9,4 @@ from experiments import _glibc
 if __name__ == "__main__":
   print(json.dumps({"XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
                     "GLIBC_TUNABLES": os.environ.get("GLIBC_TUNABLES", ""), "pid": os.getpid(),
-                    "reexecuted": os.environ.get(_glibc._MARK) == "1", "thp_mode": _glibc.thp_mode()}))
+                    "reexecuted": os.environ.get(_glibc.REEXEC_MARK) == "1", "thp_mode": _glibc.thp_mode()}))

@@ -24,11 +24,11 @@ import sys
 
 TUNABLE = "glibc.malloc.hugetlb=1"
 OPT_OUT = "UNIINTER_MALLOC_DEFAULTS"
-_MARK = "UNIINTER_REEXECUTED"
+REEXEC_MARK = "UNIINTER_REEXECUTED"
 THP_ENABLED = "/sys/kernel/mm/transparent_hugepage/enabled"
 
 
-def _glibc_at_least(major: int, minor: int) -> bool:
+def glibc_at_least(major: int, minor: int) -> bool:
   name, version = platform.libc_ver()
   if name != "glibc":
     return False
@@ -52,11 +52,11 @@ def thp_mode(path: str = THP_ENABLED) -> str | None:
 def wanted(environ=None) -> bool:
   """Whether this process should run with `TUNABLE` and does not yet."""
   environ = os.environ if environ is None else environ
-  if environ.get(OPT_OUT, "1").strip() == "0" or environ.get(_MARK) == "1":
+  if environ.get(OPT_OUT, "1").strip() == "0" or environ.get(REEXEC_MARK) == "1":
     return False
   if "glibc.malloc.hugetlb" in environ.get("GLIBC_TUNABLES", ""):
     return False
-  return sys.platform.startswith("linux") and _glibc_at_least(2, 35) and thp_mode() == "madvise"
+  return sys.platform.startswith("linux") and glibc_at_least(2, 35) and thp_mode() == "madvise"
 
 
 def entry_module(argv=None) -> str | None:
@@ -83,7 +83,7 @@ def reexec_with_huge_pages() -> None:
     return
   env = dict(os.environ)
   env["GLIBC_TUNABLES"] = ":".join(v for v in (env.get("GLIBC_TUNABLES", ""), TUNABLE) if v)
-  env[_MARK] = "1"
+  env[REEXEC_MARK] = "1"
   sys.stdout.flush()
   sys.stderr.flush()
   os.execve(sys.executable, [sys.executable] + list(sys.orig_argv[1:]), env)

@@ -13,12 +13,15 @@ samples' diversity against the data's. Writes `<out>/probe.md` and `probe.json`.
 the same noise (so checkpoints differ only by their weights); `--coverage_only` skips the
 teacher-forced curve and the noise sensitivity; `--tasks=hhi` limits the probes. For example,
 the per-condition mode fractions of 8 HHI probe conditions at three checkpoints are the
-last example below.
+third example below. `--sliding=10:0,10:1,50:0,100:0` also measures where the foot sliding
+comes from: the data's, the teacher-forced x0 prediction's at t = 1 ... 500 and each sampler's
+(DDIM steps : eta), with the motion's acceleration against the data's (`eval.generative.sliding_sources`).
 
 Examples:
   python -m experiments.probe --workdir=runs/unified_tiny
   python -m experiments.probe --workdir=runs/h3,runs/r3 --num_conditions=4 --num_samples=20 --eta=1.0
   python -m experiments.probe --workdir=runs/h3 --tasks=hhi --num_conditions=8 --eta=1.0 --checkpoints=3200,4000,4800 --coverage_only
+  python -m experiments.probe --workdir=runs/unified_tiny --coverage_only --num_samples=4 --sliding=10:0,10:1,50:0,50:1,100:0,100:1
 """
 from __future__ import annotations
 
@@ -56,8 +59,14 @@ _TASKS = flags.DEFINE_list("tasks", None, "probe tasks (default: each of the run
                            flag_values=FLAGS)
 _COVERAGE_ONLY = flags.DEFINE_bool("coverage_only", False, "only the probes' mode coverage (no teacher-forced curve "
                                    "or noise sensitivity)", flag_values=FLAGS)
-_TS = (1, 2, 5, 10, 20, 50, 100, 200, 300, 500, 700, 900, 999)
-_SENS_TS = (10, 100, 500)
+_SLIDING = flags.DEFINE_list("sliding", None, "also where the foot sliding comes from: the samplers to measure as "
+                             "steps:eta pairs (e.g. 10:0,10:1,50:0,100:0), beside the data and the teacher-forced "
+                             "x0 on evaluate's windows", flag_values=FLAGS)
+_SLIDING_SEQS = flags.DEFINE_integer("sliding_sequences", 2, "test sequences per task (tiled into windows, as "
+                                     "evaluate) for --sliding", flag_values=FLAGS)
+TEACHER_FORCED_TS = (1, 2, 5, 10, 20, 50, 100, 200, 300, 500, 700, 900, 999)
+SLIDING_TS = (1, 10, 20, 50, 100, 200, 500)
+SENSITIVITY_TS = (10, 100, 500)
 
 
 def _within(gen, ts) -> tuple:
@@ -66,7 +75,7 @@ def _within(gen, ts) -> tuple:
 
 
 def _snr_rows(gen):
-  """The matched-filter SNR of a heatmap run's diffusion space at `_TS` within its chain (None
+  """The matched-filter SNR of a heatmap run's diffusion space at `TEACHER_FORCED_TS` within its chain (None
   for regression)."""
   import numpy as np
 
@@ -76,7 +85,7 @@ def _snr_rows(gen):
     return None
   snr = diffusion.matched_filter_snr(s.schedule,
                                      s.target_scale * diffusion.heatmap_l2_norm(s.model.grid_shape, s.sigma))
-  ts = _within(gen, _TS)
+  ts = _within(gen, TEACHER_FORCED_TS)
   return {"t": list(ts), "snr": [float(snr[t]) for t in ts], "fraction_above_1": float(np.mean(snr[1:] > 1))}
 
 
@@ -141,8 +150,14 @@ def _probe_checkpoint(gen, workdir: str, key) -> dict:
                                                   seed=int(gen.config.data.synthetic_seed)), "test", task)
       samples = [ds[j] for j in range(min(len(ds), int(_WINDOWS.value)))]
       batch = gen.prepare(samples)
-      row["teacher_forced"] = generative.teacher_forced(gen, batch, _within(gen, _TS), jax.random.fold_in(k, 0))
-      row["noise_sensitivity_cm"] = generative.sensitivity(gen, batch, _within(gen, _SENS_TS), jax.random.fold_in(k, 1))
+      row["teacher_forced"] = generative.teacher_forced(gen, batch, _within(gen, TEACHER_FORCED_TS), jax.random.fold_in(k, 0))
+      row["noise_sensitivity_cm"] = generative.sensitivity(gen, batch, _within(gen, SENSITIVITY_TS), jax.random.fold_in(k, 1))
+    if _SLIDING.value:
+      from uniinter_jax.eval import report
+      windows = report.windows(gen, report.task_samples(gen.config, task, "test", int(_SLIDING_SEQS.value)), "sliding")
+      row["sliding"] = generative.sliding_sources(gen, windows, ts=_within(gen, SLIDING_TS),
+                                                  samplers=sliding_samplers(_SLIDING.value),
+                                                  key=jax.random.fold_in(k, 3))
     row["probe"] = generative.probe_coverage(gen, task, num_conditions=_CONDS.value, num_samples=_SAMPLES.value,
                                              num_steps=_DDIM.value, key=jax.random.fold_in(k, 2),
                                              guidance_weight=_GUIDANCE.value, eta=_ETA.value,
@@ -161,6 +176,30 @@ def _probe_checkpoint(gen, workdir: str, key) -> dict:
   return out
 
 
+def sliding_samplers(specs) -> list[tuple[int, float]]:
+  """`--sliding` values 'steps:eta' -> [(steps, eta)] (ValueError naming --sliding)."""
+  out = []
+  for spec in specs:
+    steps, sep, eta = str(spec).partition(":")
+    try:
+      pair = (int(steps), float(eta) if sep else 0.0)
+    except ValueError:
+      pair = None
+    if pair is None or pair[0] < 1 or pair[1] < 0:
+      raise ValueError(f"--sliding: expected steps:eta pairs such as 10:0,50:1 (steps >= 1, eta >= 0), got {spec!r}")
+    out.append(pair)
+  return out
+
+
+def sliding_markdown(task: str, sl: dict) -> list[str]:
+  rows = [("data", sl["data"])] + [(f"teacher-forced x0, t = {t}", v) for t, v in sl["teacher_forced"].items()]
+  rows += [(f"samples, {v['num_steps']} DDIM steps, eta {v['eta']:g}", v) for v in sl["samplers"]]
+  lines = [f"**{task}** foot sliding by source (evaluate's windows):\n", "| source | foot sliding | "
+           "acceleration / data's |", "|---|---|---|"]
+  lines += [f"| {name} | {v['foot_sliding']:.1f} | {v['accel_ratio']:.2f} |" for name, v in rows]
+  return lines + [""]
+
+
 def markdown(results: list[dict]) -> str:
   lines = []
   for r in results:
@@ -173,6 +212,8 @@ def markdown(results: list[dict]) -> str:
       lines.append("| matched-filter SNR | " + " | ".join(f"{v:.3g}" for v in r["snr"]["snr"]) + " |\n")
     for task, row in r["tasks"].items():
       p = row["probe"]
+      if "sliding" in row:
+        lines += sliding_markdown(task, row["sliding"])
       if "teacher_forced" not in row:
         lines.append(f"**{task}** {_probe_line(p)}\n")
         continue
@@ -206,6 +247,10 @@ def main(argv=None) -> int:
     return status
   if not _WORKDIRS.value:
     return _cli.fail("--workdir: required: the training run(s) to probe, e.g. --workdir=runs/unified_tiny")
+  try:
+    sliding_samplers(_SLIDING.value or [])
+  except ValueError as e:
+    return _cli.fail(e)
   for d in _WORKDIRS.value:
     if not os.path.isdir(d):
       return _cli.fail(f"--workdir: expected a training run directory, got {d!r} (no such directory)")
@@ -236,7 +281,8 @@ def _probe() -> int:
                                              "spacing": _SPACING.value,
                                              "guidance": _GUIDANCE.value, "num_windows": _WINDOWS.value,
                                              "seed": _SEED.value, "checkpoints": _CKPTS.value,
-                                             "tasks": _TASKS.value, "coverage_only": _COVERAGE_ONLY.value},
+                                             "tasks": _TASKS.value, "coverage_only": _COVERAGE_ONLY.value,
+                                             "sliding": _SLIDING.value, "sliding_sequences": _SLIDING_SEQS.value},
                "wall_s": time.perf_counter() - t0}, f, indent=2)
   print(md)
   print(f"wrote {out}/probe.md and probe.json ({time.perf_counter() - t0:.0f} s)")

@@ -12,7 +12,7 @@ run's datasets (its config.data.tasks). Per item and sample k it writes, under -
   <name>_s<k>.glb  the skeleton at 8 frames and the entities (trimesh glTF)
 
 Options: --num_samples --num_steps --eta --spacing=uniform|quadratic --guidance=none|w --seed --step --no_ema
---formats=npz,gif,glb[,mp4] --out (default <workdir>/samples).
+--formats=npz,gif,glb[,mp4,png] --out (default <workdir>/samples).
 
 Examples:
   python -m experiments.sample --workdir=runs/hoi_tiny
@@ -53,10 +53,11 @@ flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
 flags.DEFINE_string("out", None, "output directory (default <workdir>/samples)", flag_values=FLAGS)
 flags.DEFINE_integer("step", None, "checkpoint step (default: the latest)", flag_values=FLAGS)
 flags.DEFINE_bool("no_ema", False, "use the raw parameters instead of the EMA ones", flag_values=FLAGS)
-flags.DEFINE_list("formats", ["npz", "gif", "glb"], "outputs: npz, gif, mp4, glb", flag_values=FLAGS)
+flags.DEFINE_list("formats", ["npz", "gif", "glb"], "outputs: npz, gif, mp4, png (a still of 4 frames), glb",
+                  flag_values=FLAGS)
 flags.DEFINE_bool("quiet", False, "no progress lines", flag_values=FLAGS)
 
-FORMATS = ("npz", "gif", "mp4", "glb")
+FORMATS = ("npz", "gif", "mp4", "png", "glb")
 # The library's argument names -> this command's flags (errors name the flag).
 _FLAG_ALIASES = {"guidance_weight": "guidance", "samples": "scene", "path": "scene", "scene": "scene"}
 DEFAULT_SPLIT = "test"
@@ -105,8 +106,8 @@ def scene_items(paths, num_frames: int) -> list[Item]:
 
 
 def dataset_items(gen, split: str, *, task=None, dataset=None, indices=(0,), data_root=None) -> list[Item]:
-  """Items from the run's datasets (`uniinter_jax.train.data.datasets`)."""
-  from uniinter_jax.train import data as data_lib
+  """Items from the run's datasets (`uniinter_jax.run.data.datasets`)."""
+  from uniinter_jax.run import data as data_lib
   from uniinter_jax.viz.animate import Entities
   config = gen.config
   if data_root:
@@ -211,13 +212,14 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
                       spacing=np.array(spacing),
                       guidance=np.float32(np.nan if guidance is None else guidance), seed=np.int64(seed),
                       sample_index=np.int64(k), start_frame=np.int64(start), fps=np.int64(30),
-                      origin=np.asarray(batch["origin"][b], np.float32), workdir=np.array(os.path.abspath(workdir)))
+                      origin=np.asarray(batch["origin"][b], np.float32), yaw=np.float32(batch["yaw"][b]),
+                      workdir=np.array(os.path.abspath(workdir)))
         if gt is not None:
           arrays["ground_truth"] = gt.astype(np.float32)
         np.savez(base + ".npz", **arrays)
         written.append(base + ".npz")
       title = f"{text}  [step {gen.step}, sample {k}]"
-      for ext in ("gif", "mp4"):
+      for ext in ("gif", "mp4", "png"):
         if ext in formats:
           written.append(animate(joints, ents, f"{base}.{ext}", title=title, ground_truth=gt))
       if "glb" in formats:

@@ -44,7 +44,7 @@ flags.DEFINE_integer("num_processes", None, "number of processes (multi-process)
 flags.DEFINE_integer("process_id", None, "this process's id (multi-process)", flag_values=FLAGS)
 flags.DEFINE_bool("quiet", False, "no progress line", flag_values=FLAGS)
 
-SMALLER = {"paper": ("small", "tiny"), "small": ("tiny",), "tiny": ()}
+SMALLER = {"official": ("small", "tiny"), "paper": ("small", "tiny"), "small": ("tiny",), "tiny": ()}
 
 
 def default_workdir(config) -> str:
@@ -67,8 +67,9 @@ def what_fits(config, limit_bytes: int | None) -> str:
   """'; fits: --config=hoi:small (batch 8, ...)' for the smaller scales of the config's task
   (each compiled and checked like the run itself), or what is left to try."""
   from experiments.configs import base
-  from uniinter_jax.train import data as data_lib, loop, memory, sharding
-  from uniinter_jax.train.setup import Setup
+  from uniinter_jax.run import data as data_lib
+  from uniinter_jax.train import loop, memory, sharding
+  from uniinter_jax.run.setup import Setup
   task, scale = config.get("task"), config.get("scale")
   if task not in base.TASK_MIX or scale not in SMALLER:
     return "; try a smaller model or batch"
@@ -124,6 +125,8 @@ def main(argv=None) -> int:
     out = loop.train(config, workdir, verbose=not FLAGS.quiet, memory_check=check, memory_limit_bytes=limit)
   except memory.MemoryPlanError as e:
     return _cli.fail(f"--config={config.get('name', '?')}: {e}{what_fits(config, limit)}")
+  except FileNotFoundError as e:  # a data file of the layout the root matched (the message names it)
+    return _cli.fail(e)
   except ValueError as e:
     # Config values the library refuses ("train.batch_size = 3 must be ..."): name the override flag.
     msg = _cli.flag_error(e, list(config.keys()), prefix="--config.")

@@ -62,9 +62,9 @@ def save_untrained_run(workdir: str, config, *, step: int, ema_offset: float = 0
 
   import jax
 
-  from uniinter_jax.train import checkpoint as ckpt_lib
-  from uniinter_jax.train.setup import Setup
-  from uniinter_jax.train.state import create_state
+  from uniinter_jax.run import checkpoint as ckpt_lib
+  from uniinter_jax.run.setup import Setup
+  from uniinter_jax.run.state import create_state
   os.makedirs(workdir, exist_ok=True)
   with open(os.path.join(workdir, "config.json"), "w") as f:
     f.write(config.to_json_best_effort(indent=2))

@@ -51,7 +51,7 @@ def test_train_errors(tmp_path, args, start):
 def test_sample_evaluate_benchmark_errors(workdir, tmp_path):
   assert_one_line(run("experiments.sample"), "--workdir: required")
   assert_one_line(run("experiments.sample", f"--workdir={workdir}", "--num_samples=many"), "--num_samples:")
-  assert_one_line(run("experiments.sample", f"--workdir={workdir}", "--formats=npz,png", "--quiet"), "--formats:")
+  assert_one_line(run("experiments.sample", f"--workdir={workdir}", "--formats=npz,avi", "--quiet"), "--formats:")
   assert_one_line(run("experiments.sample", f"--workdir={workdir}", "--split=test", "--task=hhi", "--quiet"),
                   "--task/--dataset: no dataset of the run matches")
   assert_one_line(run("experiments.evaluate"), "--workdir: required")

@@ -104,35 +104,13 @@ def test_sample_timesteps_range_is_1_to_n_minus_1():
   assert set(np.unique(t)) == set(range(1, 10))
 
 
-def test_timestep_band_mixture_has_its_stated_law():
-  n, band, prob = 20, (12, 15), 0.5
-  t = np.asarray(D.draw_timesteps(jax.random.key(1), (200_000,), n, band=band, band_prob=prob))
-  assert t.dtype == np.int32
-  p = D.timestep_probabilities(n, band=band, band_prob=prob)
-  np.testing.assert_allclose(p.sum(), 1.0)
-  assert p[0] == 0 and np.isclose(p[13], 0.5 / 19 + 0.5 / 4)
-  freq = np.bincount(t, minlength=n) / t.size
-  # Binomial standard error at p <= 0.15 and 2e5 draws is <= 8e-4: 5e-3 is over 6 of them.
-  np.testing.assert_allclose(freq, p, atol=5e-3)
-  # Scalar draws (the trainer's per-sample path) follow the same law.
-  keys = jax.random.split(jax.random.key(2), 50_000)
-  ts = np.asarray(jax.vmap(lambda k: D.draw_timesteps(k, (), n, band=band, band_prob=prob))(keys))
-  np.testing.assert_allclose(np.bincount(ts, minlength=n) / ts.size, p, atol=1e-2)
-
-
-def test_timestep_band_off_is_the_official_draw_and_bad_bands_are_named():
+def test_draw_timesteps_is_the_official_uniform_draw():
   key = jax.random.key(4)
-  np.testing.assert_array_equal(D.sample_timesteps(key, 64, 1000, band=(500, 900), band_prob=0.0),
+  np.testing.assert_array_equal(D.sample_timesteps(key, 64, 1000),
                                 jax.random.randint(key, (64,), 1, 1000, dtype=jnp.int32))
-  np.testing.assert_array_equal(D.timestep_probabilities(10), np.r_[0.0, np.full(9, 1 / 9)])
-  with pytest.raises(ValueError, match="band_prob"):
-    D.draw_timesteps(key, (4,), 1000, band=(500, 900), band_prob=1.5)
-  with pytest.raises(ValueError, match=r"band: expected integers 1 <= lo <= hi <= num_steps - 1 = 999"):
-    D.draw_timesteps(key, (4,), 1000, band=(500, 1000), band_prob=0.5)
-  with pytest.raises(ValueError, match="band: expected"):
-    D.draw_timesteps(key, (4,), 1000, band=(900, 500), band_prob=0.5)
-  with pytest.raises(ValueError, match=r"band: expected \(lo, hi\)"):
-    D.draw_timesteps(key, (4,), 1000, band=None, band_prob=0.5)
+  assert np.asarray(D.draw_timesteps(key, (), 1000)).shape == ()
+  with pytest.raises(ValueError, match="num_steps"):
+    D.draw_timesteps(key, (4,), 1)
 
 
 def test_training_inputs_deterministic_in_key(cosine):

@@ -136,16 +136,16 @@ def _fused_noise(step, key_data, shape, rng="rbg"):
   if rng == "hash":
     from uniinter_jax import noise
     return jnp.stack([noise.hash_normal(kd[:2], shape) for kd in key_data])
-  blocks = step._num_blocks(shape[0])
-  return jnp.stack([jnp.concatenate([step._noise_block(kd, j, blocks, shape) for j in range(blocks)])
+  blocks = step.num_blocks(shape[0])
+  return jnp.stack([jnp.concatenate([step.noise_block(kd, j, blocks, shape) for j in range(blocks)])
                     for kd in key_data])
 
 
 @pytest.fixture(scope="module")
 def tiny_step_inputs():
   from experiments.configs import base
-  from uniinter_jax.train import Setup, create_state
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import Setup, create_state
+  from uniinter_jax.run import data as data_lib
   from uniinter_jax.train.step import DEVICE_KEYS
   config = base.get_config("unified", "tiny")
   config.data.text_encoder = "hash"
@@ -168,42 +168,26 @@ def test_fused_step_loss_matches_dense_with_the_same_draws(tiny_step_inputs, mon
   loss_f, m_f = jax.jit(lambda p: step.loss_fn(p, fused, batch, key, ids))(params)
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
 
-  def same_draws(key, ids, shape, num_steps, band, band_prob):  # the fused path's draws, unfolded
-    t, key_data, u, v = step._scalar_draws(key, ids, num_steps, None, True, band, band_prob)
+  def same_draws(key, ids, shape, num_steps):  # the fused path's draws, unfolded
+    t, key_data, u, v = step.scalar_draws(key, ids, num_steps, None, True)
     return t, unfold_motion(_fused_noise(step, key_data, folded, rng), cfg.num_frames, cfg.num_joints), u, v
 
-  monkeypatch.setattr(step, "_per_sample_draws", same_draws)
+  monkeypatch.setattr(step, "per_sample_draws", same_draws)
   loss_d, m_d = jax.jit(lambda p: step.loss_fn(p, dense, batch, key, ids))(params)
   np.testing.assert_allclose(loss_f, loss_d, rtol=1e-5)
   for name in m_d:
     np.testing.assert_allclose(m_f[name], m_d[name], rtol=1e-4, atol=1e-7, err_msg=name)
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_step_draws_its_timesteps_from_the_configured_band(tiny_step_inputs, monkeypatch, fused):
+def test_a_config_of_an_earlier_version_with_the_removed_timestep_band_is_refused():
   from experiments.configs import base
-  from uniinter_jax.train import Setup, step
-  _, batch, params = tiny_step_inputs
+  from uniinter_jax.run import Setup
   config = base.get_config("unified", "tiny")
   config.data.text_encoder = "hash"
-  assert Setup.from_config(config).timestep_band is None  # official default: t ~ U{1, N - 1}
-  config.diffusion.timestep_band, config.diffusion.timestep_band_prob = (700, 700), 1.0
-  banded = Setup.from_config(config)
-  banded = dataclasses.replace(banded, loss=dataclasses.replace(banded.loss, fused=fused))
-  drawn = []
-  draws = step._scalar_draws
-
-  def spy(*args):  # records the diffusion steps the loss drew (traced, so returned through jit)
-    out = draws(*args)
-    drawn.append(out[0])
-    return out
-
-  monkeypatch.setattr(step, "_scalar_draws", spy)
-  ids = jnp.arange(2, dtype=jnp.int32)
-  t = jax.jit(lambda p: (step.loss_fn(p, banded, batch, jax.random.key(5), ids), drawn[-1])[1])(params)
-  np.testing.assert_array_equal(t, [700, 700])
-  config.diffusion.timestep_band = (700, 1000)
-  with pytest.raises(ValueError, match=r"config.diffusion.timestep_band / timestep_band_prob: band"):
+  config.diffusion.timestep_band, config.diffusion.timestep_band_prob = (500, 900), 0.0  # off: loads
+  Setup.from_config(config)
+  config.diffusion.timestep_band_prob = 0.5
+  with pytest.raises(ValueError, match=r"config.diffusion.timestep_band_prob: the training-timestep band was removed"):
     Setup.from_config(config)
 
 
@@ -212,8 +196,8 @@ def test_microbatched_gradient_equals_whole_batch(tiny_step_inputs):
   setup, batch, params = tiny_step_inputs
   fused = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True))
   key, ids = jax.random.key(5), jnp.arange(2, dtype=jnp.int32)
-  whole = jax.jit(lambda p: step._grads(p, fused, batch, key, ids, 1))(params)
-  split = jax.jit(lambda p: step._grads(p, fused, batch, key, ids, 2))(params)
+  whole = jax.jit(lambda p: step.loss_and_grads(p, fused, batch, key, ids, 1))(params)
+  split = jax.jit(lambda p: step.loss_and_grads(p, fused, batch, key, ids, 2))(params)
   (loss_w, metrics_w), grads_w = whole
   (loss_s, metrics_s), grads_s = split
   # The two programs differ only in summation order (two half-batch gradients added, and
@@ -237,12 +221,12 @@ def test_microbatched_gradient_equals_whole_batch(tiny_step_inputs):
     assert err < bound, (a.shape, err, bound)
   # The test can fail: the gradient of one half-batch alone is O(1) away from the whole.
   half = {k: v[:1] for k, v in batch.items()}
-  (_, _), grads_h = jax.jit(lambda p: step._grads(p, fused, half, key, ids[:1], 1))(params)
+  (_, _), grads_h = jax.jit(lambda p: step.loss_and_grads(p, fused, half, key, ids[:1], 1))(params)
   err_h = max(float(jnp.linalg.norm(jnp.ravel(a - b))) / scale
               for a, b in zip(jax.tree_util.tree_leaves(grads_w), jax.tree_util.tree_leaves(grads_h)))
   assert err_h > 100 * bound, err_h
   with pytest.raises(ValueError, match="num_microbatches"):
-    step._grads(params, fused, batch, key, ids, 3)
+    step.loss_and_grads(params, fused, batch, key, ids, 3)
 
 
 def test_conv3d_matmul_blocked_weight_gradient(monkeypatch):
@@ -286,17 +270,17 @@ def test_fused_x_t_equals_q_sample_of_the_draws(tiny_step_inputs, rng):
   factors = heatmap.gaussian_factors(joints, grid, setup.sigma)
   key, ids = jax.random.key(7), jnp.arange(2, dtype=jnp.int32)
   n = setup.schedule.num_steps
-  t, key_data, _, _ = step._scalar_draws(key, ids, n, None, True)
-  x_t = jax.jit(lambda f, t, kd: step._fused_x_t(setup.schedule, f, t, kd, setup.target_scale, rng))(
+  t, key_data, _, _ = step.scalar_draws(key, ids, n, None, True)
+  x_t = jax.jit(lambda f, t, kd: step.fused_x_t(setup.schedule, f, t, kd, setup.target_scale, rng))(
       factors, t, key_data)
   folded = tuple(cfg.grid_shape) + (cfg.motion_channels,)
   noise = _fused_noise(step, key_data, folded, rng)
   x0 = diffusion.heatmap_to_diffusion(heatmap.outer3_folded(*factors), setup.target_scale)
-  t_dense = step._per_sample_draws(key, ids, folded, n)[0]
+  t_dense = step.per_sample_draws(key, ids, folded, n)[0]
   np.testing.assert_array_equal(t, t_dense)  # both paths draw the same diffusion steps
   np.testing.assert_allclose(x_t, diffusion.q_sample(setup.schedule, x0, t, noise), rtol=1e-5, atol=1e-5)
-  assert step._num_blocks(cfg.grid_shape[0]) > 1  # the blocked path is what ran
-  half = cfg.grid_shape[0] // step._num_blocks(cfg.grid_shape[0])
+  assert step.num_blocks(cfg.grid_shape[0]) > 1  # the blocked path is what ran
+  half = cfg.grid_shape[0] // step.num_blocks(cfg.grid_shape[0])
   assert not np.allclose(noise[:, :half], noise[:, half:2 * half])  # blocks draw different noise
   assert not np.allclose(noise[0], noise[1])  # and so do the samples
   assert abs(float(jnp.mean(noise))) < 0.01 and abs(float(jnp.std(noise)) - 1.0) < 0.01

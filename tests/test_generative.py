@@ -13,7 +13,7 @@ from uniinter_jax import Grid, diffusion, heatmap
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import Denoiser, ModelConfig, init_params
-from uniinter_jax.models.skip import JointwiseSkip, blend, likelihood_constants, likelihood_logits, separable_filter
+from uniinter_jax.models.skip import JointwiseSkip, blend, separable_filter
 from uniinter_jax.models.unet import fold_motion
 
 
@@ -197,157 +197,18 @@ def test_input_skip_config_validation():
     ModelConfig(input_skip="jointwise", input_skip_kernel=2)
 
 
-
-# ------------------------------------------------------------------ the temporal filter on the logits
-def test_temporal_filter_is_a_per_joint_filter_over_frames_with_replicated_edges():
-  from uniinter_jax.models.layers import temporal_filter
-  T, K = 5, 3
-  rng = np.random.default_rng(0)
-  x = rng.standard_normal((2, 2, 3, 2, T * K)).astype(np.float32)
-  taps = rng.standard_normal((3, K)).astype(np.float32)
-  got = np.asarray(temporal_filter(jnp.asarray(x), jnp.asarray(taps), T, K)).reshape(2, 2, 3, 2, T, K)
-  xf = x.reshape(2, 2, 3, 2, T, K)
-  for t in range(T):
-    for k in range(K):
-      want = sum(taps[l, k] * xf[..., min(max(t + l - 1, 0), T - 1), k] for l in range(3))
-      # float32: three products of |values| < 5, each rounded at 2^-24 relative: < 2e-6
-      np.testing.assert_allclose(got[..., t, k], want, rtol=0, atol=2e-6)
-  delta = np.zeros((3, K), np.float32)
-  delta[1] = 1.0
-  np.testing.assert_array_equal(np.asarray(temporal_filter(jnp.asarray(x), jnp.asarray(delta), T, K)), x)
-  with pytest.raises(ValueError, match="logits"):
-    temporal_filter(jnp.asarray(x), jnp.asarray(taps), T, K + 1)
-  with pytest.raises(ValueError, match="taps"):
-    temporal_filter(jnp.asarray(x), jnp.asarray(taps[:2]), T, K)
+def test_removed_fields_load_at_their_off_value_and_are_refused_on():
+  """A config.json of an earlier version holds the removed switches; off, it still builds."""
+  cfg = ModelConfig.from_dict({"input_skip_likelihood": False, "output_temporal_kernel": 0,
+                               "likelihood_sigma": 3.0, "grid_shape": [16, 16, 16]})
+  assert cfg == ModelConfig(grid_shape=(16, 16, 16))
+  with pytest.raises(ValueError, match=r"ModelConfig.output_temporal_kernel: removed .* got 3"):
+    ModelConfig.from_dict({"output_temporal_kernel": 3})
+  with pytest.raises(ValueError, match="unknown field"):
+    ModelConfig.from_dict({"likelihood_prior": 1})
 
 
-def test_temporal_filter_gradients(x64):
-  from uniinter_jax.models.layers import temporal_filter
-  rng = np.random.default_rng(1)
-  x, taps = jnp.asarray(rng.standard_normal((1, 2, 2, 2, 4 * 2))), jnp.asarray(rng.standard_normal((3, 2)))
-  check_grads(lambda x, w: temporal_filter(x, w, 4, 2), (x, taps), order=2, modes=("rev",))
-
-
-def test_denoiser_temporal_kernel_starts_as_the_identity_and_filters_the_unet_logits():
-  cfg = dict(grid_shape=(8, 8, 8), num_frames=4, num_joints=2, widths=(8, 16), blocks_per_level=(1, 1),
-             bottleneck_blocks=1, attention_levels=(), bottleneck_attention=False, time_dim=16, text_dim=8,
-             cond_widths=(8, 8, 16), num_groups=4)
-  from uniinter_jax.models.layers import temporal_filter
-  x_t = jax.random.normal(jax.random.key(3), (1, 4, 2, 8, 8, 8))
-  t, uiv, text = jnp.array([30]), jnp.zeros((1, 4, 8, 8, 8, 3)), jnp.zeros((1, 8))
-  for skip in ("none", "jointwise"):
-    m3 = ModelConfig(**cfg, input_skip=skip, output_temporal_kernel=3)
-    params = init_params(m3, jax.random.key(0))["params"]
-    np.testing.assert_array_equal(params["temporal_taps"], np.array([[0.0, 0.0], [1.0, 1.0], [0.0, 0.0]]))
-    params = jax.tree_util.tree_map_with_path(  # a U-Net with logits of its own (its output conv starts at zero)
-        lambda path, a: a + 0.5 * jax.random.normal(jax.random.key(len(path)), a.shape)
-        if "out_conv" in jax.tree_util.keystr(path) else a, params)
-    rest = {k: v for k, v in params.items() if k != "temporal_taps"}
-    run = lambda m, p: Denoiser(m).apply({"params": p}, x_t, t, uiv, text, train=False, return_logits=True)  # noqa: E731
-    m0 = ModelConfig(**cfg, input_skip=skip)
-    np.testing.assert_array_equal(run(m3, params), run(m0, rest))
-    smooth = dict(params, temporal_taps=jnp.full((3, 2), 1.0 / 3.0))
-    got = run(m3, smooth)
-    assert float(jnp.max(jnp.abs(got - run(m0, rest)))) > 1e-3
-    if skip == "none":  # without the skip the output is the filtered U-Net logits
-      want = temporal_filter(fold_motion(run(m0, rest)), smooth["temporal_taps"], 4, 2)
-      np.testing.assert_allclose(fold_motion(got), want, atol=1e-5)
-  for bad in (1, 2, 5, True):
-    with pytest.raises(ValueError, match="output_temporal_kernel"):
-      ModelConfig(**cfg, output_temporal_kernel=bad)
-  with pytest.raises(ValueError, match="output_temporal_kernel"):
-    ModelConfig(**dict(cfg, num_frames=4), representation="regression", output_temporal_kernel=3)
-
-# ------------------------------------------------------------------ the joint's likelihood
-def test_likelihood_is_the_exact_log_likelihood_of_a_joint_at_each_voxel(x64):
-  """Against the brute force: log N(x_t; a s h_v, b^2) for every voxel centre v, h_v rendered
-  by `heatmap.gaussian_heatmap` (renormalised at the faces); equal up to one constant per
-  channel where tau = 1, and tau times it where the likelihood is tempered."""
-  shape, sigma, n_steps, scale = (6, 7, 8), 1.3, 50, 5.0
-  grid = Grid(shape=shape, voxel_size=(0.3, 0.15, 0.3), min_bound=(0.0, 0.0, 0.0))
-  sched = diffusion.make_schedule("cosine", n_steps)
-  _, _, coef, _ = likelihood_constants(shape, sigma, "cosine", n_steps, scale)
-  abar = np.asarray(sched.alphas_cumprod, np.float64)
-  tau = coef / (np.sqrt(abar) * scale / (1 - abar))
-  t_free, t_tempered = int(np.argmax(tau >= 1.0 - 1e-5)), 1  # tau grows with t (the SNR falls)
-  assert tau[t_free] == pytest.approx(1.0, rel=1e-5) and tau[t_tempered] < 0.5  # coef is float32
-  centres = np.stack(np.meshgrid(*[np.arange(n, dtype=np.float64) for n in shape], indexing="ij"), -1)
-  h = np.asarray(heatmap.gaussian_heatmap(grid.voxel_to_world(jnp.asarray(centres)), grid, sigma))  # [X,Y,Z, X,Y,Z]
-  rng = np.random.default_rng(3)
-  for t in (t_free, t_tempered):
-    a, b2 = np.sqrt(abar[t]), 1 - abar[t]
-    x = a * scale * h[2, 3, 4] + np.sqrt(b2) * rng.normal(size=shape)  # a joint at voxel (2, 3, 4)
-    brute = -np.sum((x[None, None, None] - a * scale * h) ** 2, axis=(3, 4, 5)) / (2 * b2)
-    got = np.asarray(likelihood_logits(jnp.asarray(x)[None, ..., None], jnp.array([t]), grid_shape=shape,
-                                       sigma=sigma, schedule="cosine", num_steps=n_steps, scale=scale))[0, ..., 0]
-    want = tau[t] * brute
-    np.testing.assert_allclose(got - got.mean(), want - want.mean(), rtol=1e-4, atol=1e-4 * np.abs(want).max())
-  with pytest.raises(ValueError, match="likelihood_logits: x must be"):
-    likelihood_logits(jnp.zeros((1, 6, 7, 9, 1)), jnp.array([1]), grid_shape=shape, sigma=sigma,
-                      schedule="cosine", num_steps=n_steps, scale=scale)
-
-
-def test_likelihood_sharpens_a_prior_where_the_skip_is_blind():
-  """16^3, sigma 1, the calibrated scale, 88 joints: a prior 1.5 voxels off (per axis) and 2
-  voxels wide decodes to ~2.2 voxels; adding each joint's likelihood from its own noisy channel
-  cuts that to ~0.55 at t = 100 and ~1.3 at t = 200 (matched-filter SNR 5.9 and 3.0), where the
-  joint-wise skip's gate is still closed. The bounds sit halfway between the measured errors
-  and the prior's, so only a likelihood that reads the joint passes."""
-  grid = Grid.like_paper(16)
-  sched = diffusion.make_schedule("cosine", 1000)
-  s = diffusion.target_scale_for("l2", 1.0, grid.shape, 1.0)
-  vox = jnp.asarray(np.random.default_rng(0).uniform(2, 13, (1, 4, 22, 3)).astype(np.float32))
-  x0 = fold_motion(heatmap.gaussian_heatmap(grid.voxel_to_world(vox), grid, 1.0) * s)
-  coords = jnp.stack(jnp.meshgrid(*[jnp.arange(16.0)] * 3, indexing="ij"), -1)
-
-  def decode(logits):
-    p = jax.nn.softmax(logits.reshape(1, -1, 88), axis=1).reshape(logits.shape)
-    return heatmap.expected_voxel(jnp.moveaxis(p, -1, 1).reshape(1, 4, 22, 16, 16, 16))
-
-  for t, ratio in ((100, 0.6), (200, 0.8)):
-    x_t = diffusion.q_sample(sched, x0, jnp.array([t]), jax.random.normal(jax.random.key(t), x0.shape))
-    centre = (vox + 1.5 * jax.random.normal(jax.random.key(t + 1), vox.shape)).reshape(1, 88, 3)
-    prior = -jnp.sum((coords[None, :, :, :, None] - centre[:, None, None, None]) ** 2, -1) / (2 * 2.0 ** 2)
-    lik = likelihood_logits(x_t, jnp.array([t]), grid_shape=grid.shape, sigma=1.0, schedule="cosine",
-                            num_steps=1000, scale=s)
-    err_prior = float(jnp.linalg.norm(decode(prior) - vox, axis=-1).mean())
-    err_post = float(jnp.linalg.norm(decode(prior + lik) - vox, axis=-1).mean())
-    assert err_post < ratio * err_prior, (t, err_post, err_prior)
-
-
-def test_likelihood_gradients(x64):
-  x = jnp.asarray(np.random.default_rng(4).normal(size=(1, 4, 4, 4, 2)))
-  check_grads(lambda x: likelihood_logits(x, jnp.array([300]), grid_shape=(4, 4, 4), sigma=1.0,
-                                          schedule="cosine", num_steps=1000, scale=2.0),
-              (x,), order=1, modes=("fwd", "rev"))
-
-
-def test_denoiser_with_the_likelihood_starts_as_the_posterior_under_a_uniform_prior():
-  """The U-Net's output conv starts at zero, so where the skip's gate is closed the first
-  logits are the likelihood's alone; `train.model_config` gives it the run's diffusion."""
-  from ml_collections import ConfigDict
-  from uniinter_jax.train import model_config
-  cfg = _micro(input_skip="jointwise", input_skip_likelihood=True, likelihood_sigma=1.0,
-               likelihood_scale=diffusion.target_scale_for("l2", 1.0, (8, 8, 8), 1.0))
-  params = init_params(cfg, jax.random.key(0))
-  x_t = jax.random.normal(jax.random.key(1), (1, 4, 22, 8, 8, 8))
-  t = jnp.array([700])
-  uiv, text = jnp.zeros((1, 4, 8, 8, 8, 3)), jnp.zeros((1, cfg.text_dim))
-  logits = Denoiser(cfg).apply(params, x_t, t, uiv, text, train=False, return_logits=True)
-  lik = likelihood_logits(fold_motion(x_t), t, grid_shape=(8, 8, 8), sigma=1.0, schedule="cosine",
-                          num_steps=1000, scale=cfg.likelihood_scale)
-  np.testing.assert_allclose(fold_motion(logits), lik, rtol=1e-5, atol=1e-5)
-  assert float(jnp.std(lik)) > 0.1
-  with pytest.raises(ValueError, match="input_skip_likelihood"):
-    ModelConfig(input_skip_likelihood=True, representation="regression")
-  config = ConfigDict({"model": {"grid_shape": (16, 16, 16), "input_skip_likelihood": True},
-                       "diffusion": {"schedule": "linear", "num_steps": 500, "target_norm": "l2",
-                                     "target_scale": 2.0, "sigma": 1.0}})
-  m = model_config(config)
-  assert (m.likelihood_schedule, m.likelihood_num_steps, m.likelihood_sigma) == ("linear", 500, 1.0)
-  assert m.likelihood_scale == pytest.approx(2.0 / diffusion.heatmap_l2_norm((16,) * 3, 1.0))
-
-
+# ------------------------------------------------------------------ micro models
 def _micro(**kw):
   return ModelConfig(grid_shape=(8, 8, 8), num_frames=4, widths=(8,), blocks_per_level=(1,), attention_levels=(),
                      bottleneck_attention=False, cond_widths=(8, 16), time_dim=32, conv_impl="matmul", **kw)

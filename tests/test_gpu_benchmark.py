@@ -7,7 +7,7 @@ import json
 import pytest
 
 from experiments.benchmarks import gpu
-from experiments.benchmarks.model import analytic_forward_flops
+from uniinter_jax.models import analytic_forward_flops
 
 
 def test_peak_lookup_by_device_kind():
@@ -42,7 +42,7 @@ def test_end_to_end_on_cpu_tiny(tmp_path):
   results = json.loads((tmp_path / "gpu_benchmark.json").read_text())
   s = results["step"]
   assert s["batch"] == 1 and s["finite"] and s["platform"] == "cpu"
-  setup, _ = gpu.build("tiny", 1, "chunked", 512)
+  setup, _, _ = gpu.build("tiny", 1, "chunked", 512)
   assert s["model_flops"] == pytest.approx(3.0 * analytic_forward_flops(setup.model, 1))
   assert s["samples_per_s"] == pytest.approx(1.0 / s["median_s"])
   assert s["mfu"] == pytest.approx(s["model_flops"] / s["median_s"] / 1e12)

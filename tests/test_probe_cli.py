@@ -54,7 +54,7 @@ def test_default_is_the_latest_checkpoint_with_the_teacher_forced_curve(workdir,
   assert r["step"] == 2
   row = r["tasks"]["hoi"]
   # the tiny config's chain has 50 steps: the curve stops at t = 20, the sensitivity at t = 10
-  assert sorted(int(t) for t in row["teacher_forced"]) == [t for t in probe._TS if t < 50] == [1, 2, 5, 10, 20]
+  assert sorted(int(t) for t in row["teacher_forced"]) == [t for t in probe.TEACHER_FORCED_TS if t < 50] == [1, 2, 5, 10, 20]
   assert sorted(int(t) for t in row["noise_sensitivity_cm"]) == [10]
   assert r["snr"]["t"] == [1, 2, 5, 10, 20]
 
@@ -64,6 +64,8 @@ def test_default_is_the_latest_checkpoint_with_the_teacher_forced_curve(workdir,
     (["--checkpoints=last"], "--checkpoints: expected checkpoint steps (integers), got 'last'"),
     (["--tasks=hhi"], "--tasks: expected a subset of the run's probe tasks hoi, got hhi"),
     (["--num_samples=x"], "--num_samples:"),
+    (["--sliding=10:x"], "--sliding: expected steps:eta pairs such as 10:0,50:1"),
+    (["--sliding=0:1"], "--sliding: expected steps:eta pairs"),
 ])
 def test_errors_are_one_line(workdir, tmp_path, capsys, args, start):
   assert _run(workdir, tmp_path, "--coverage_only", *args) == 2
@@ -76,3 +78,13 @@ def test_workdir_is_required(tmp_path, capsys):
   assert capsys.readouterr().err.startswith("--workdir: required")
   assert probe.main(["probe", f"--workdir={tmp_path / 'none'}"]) == 2
   assert "no such directory" in capsys.readouterr().err
+
+
+def test_sliding_reports_the_data_the_teacher_forced_x0_and_each_sampler(workdir, tmp_path):
+  assert _run(workdir, tmp_path, "--coverage_only", "--sliding=2:0,2:1", "--sliding_sequences=1") == 0
+  (r,) = json.load(open(tmp_path / "probe.json"))["runs"]
+  sl = r["tasks"]["hoi"]["sliding"]
+  assert sl["data"]["accel_ratio"] == 1.0 and sl["data"]["foot_sliding"] >= 0
+  assert sorted(int(t) for t in sl["teacher_forced"]) == [1, 10, 20]  # SLIDING_TS within the 50-step chain
+  assert [(s["num_steps"], s["eta"]) for s in sl["samplers"]] == [(2, 0.0), (2, 1.0)]
+  assert "foot sliding by source" in open(tmp_path / "probe.md").read()

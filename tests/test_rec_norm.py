@@ -72,10 +72,10 @@ def test_fused_target_normalised_matches_dense(variant, channels_last):
 def test_term_gradient_norms_are_each_terms_own_gradient():
   from helpers import tiny_run_config
 
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import data as data_lib
   from uniinter_jax.train import step as step_lib
-  from uniinter_jax.train.setup import Setup
-  from uniinter_jax.train.state import create_state
+  from uniinter_jax.run.setup import Setup
+  from uniinter_jax.run.state import create_state
   c = tiny_run_config("hoi", 8)
   c.loss.rec_norm = "target"
   setup = Setup.from_config(c)
@@ -87,7 +87,7 @@ def test_term_gradient_norms_are_each_terms_own_gradient():
   out = step_lib.term_gradient_norms(setup, state.params, batch, key)
   shares = [v for k, v in out.items() if k.startswith("grad_share_")]
   np.testing.assert_allclose(sum(float(s) for s in shares), 1.0, rtol=1e-5)
-  ids = step_lib._sample_ids(batch, None)
+  ids = step_lib.sample_ids(batch, None)
   g = jax.grad(lambda p: setup.loss.rec_weight * step_lib.loss_fn(p, setup, batch, key, ids)[1]["loss_rec"])(
       state.params)
   np.testing.assert_allclose(out["grad_norm_rec"], jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(g))),

@@ -16,6 +16,7 @@ pytest.importorskip("matplotlib")
 
 from experiments import sample as sample_cli  # noqa: E402
 from helpers import save_untrained_run, tiny_run_config  # noqa: E402
+from uniinter_jax.generate import Generator  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXAMPLE = os.path.join(REPO, "examples", "scenes", "carry_box.yaml")
@@ -63,21 +64,27 @@ def test_sample_cli_scene_files_and_dataset_items(workdir, tmp_path):
   starts = {"carry_box": [0.0, 0.93, 0.0], "meet": [3.0, 0.9, -1.0]}
   from PIL import Image
   import trimesh
+  yaws = []
   for n in names:
     z = np.load(os.path.join(out, f"{n}_s0.npz"))
     j = z["joints"]
     assert j.shape == (T, 22, 3) and j.dtype == np.float32 and np.all(np.isfinite(j))
     assert int(z["step"]) == 3 and int(z["num_steps"]) == 2 and bool(z["ema"]) and np.isnan(z["guidance"])
     origin = np.asarray(starts[n]) if n in starts else z["ground_truth"][0, 0]
-    np.testing.assert_allclose(z["origin"], origin, atol=1e-5)
+    frame = {"origin": z["origin"][None], "yaw": z["yaw"][None]}
+    # the grid origin, turned back to the world (the run's canonical heading): the first-frame pelvis
+    np.testing.assert_allclose(Generator.to_world(np.zeros((1, 3)), frame)[0], origin, atol=1e-5)
     # World frame: frame-0 pelvis within the grid around the start / ground truth.
     assert np.all(np.abs(j[0, 0] - origin) <= HALF_EXTENT + 1e-3), (n, j[0, 0], origin)
-    np.testing.assert_allclose(j - origin, z["joints_grid"], atol=1e-5)
+    # joints = (joints_grid + origin) @ R(yaw)
+    np.testing.assert_allclose(j, Generator.to_world(z["joints_grid"][None], frame)[0], atol=1e-5)
+    yaws.append(float(z["yaw"]))
     assert ("ground_truth" in z.files) == (n not in starts)
     with Image.open(os.path.join(out, f"{n}_s0.gif")) as im:
       assert im.n_frames == T
     scene = trimesh.load(os.path.join(out, f"{n}_s0.glb"))
     assert sum(k.startswith("skeleton_t") for k in scene.geometry) == 8
+  assert any(abs(y) > 1e-3 for y in yaws)  # the canonical heading turned some: the frame checks have teeth
   # Two samples of one condition differ; the dataset item's text is its caption.
   a, b = (np.load(os.path.join(out, f"carry_box_s{k}.npz"))["joints"] for k in range(2))
   assert not np.allclose(a, b)
@@ -96,7 +103,7 @@ def test_sample_cli_errors(workdir, tmp_path, capsys, monkeypatch):
   assert sample_cli.main(["sample", f"--workdir={workdir}", "--guidance=strong"]) == 2
   assert capsys.readouterr().err.startswith("--guidance: expected 'none' or a number")
   with pytest.raises(ValueError, match="--formats"):
-    sample_cli.run(workdir, scenes=[EXAMPLE], formats=("npz", "png"))
+    sample_cli.run(workdir, scenes=[EXAMPLE], formats=("npz", "avi"))
   with pytest.raises(ValueError, match=r"--task/--dataset: no dataset of the run matches task='hhi'"):
     sample_cli.run(workdir, split="test", task="hhi", out=str(tmp_path))
   with pytest.raises(ValueError, match="--guidance"):
@@ -115,6 +122,6 @@ def test_sample_with_only_the_workdir_samples_the_first_test_item_of_each_datase
   assert sorted(os.listdir(out)) == ["synthetic_hoi_test_00000_s0.npz"]  # the run's one task, hoi; item 0
   z = np.load(os.path.join(out, "synthetic_hoi_test_00000_s0.npz"))
   assert str(z["source"]) == "dataset:synthetic/test/0" and z["joints"].shape == (T, 22, 3)
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import data as data_lib
   (ds,) = data_lib.datasets(tiny_run_config("hoi", T), "synthetic", None, "test")
   assert str(z["text"]) == ds[0].text

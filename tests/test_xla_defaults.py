@@ -44,7 +44,7 @@ def _glibc_child(extra_env=None, args=("-m", "experiments._env")):
   """What `python ARGS` reports about its GLIBC_TUNABLES, and the pid the parent started."""
   import json
   env = {k: v for k, v in os.environ.items()
-         if k not in ("GLIBC_TUNABLES", _glibc.OPT_OUT, _glibc._MARK)}
+         if k not in ("GLIBC_TUNABLES", _glibc.OPT_OUT, _glibc.REEXEC_MARK)}
   env.update(extra_env or {})
   p = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                        stderr=subprocess.PIPE, text=True)
@@ -67,9 +67,9 @@ def test_entry_module_reads_the_command_line():
 def test_wanted_respects_the_user_and_the_opt_out():
   assert not _glibc.wanted({"GLIBC_TUNABLES": "glibc.malloc.hugetlb=0"})
   assert not _glibc.wanted({_glibc.OPT_OUT: "0"})
-  assert not _glibc.wanted({_glibc._MARK: "1"})  # never twice
+  assert not _glibc.wanted({_glibc.REEXEC_MARK: "1"})  # never twice
   supported = _glibc.wanted({})
-  assert supported == (sys.platform.startswith("linux") and _glibc._glibc_at_least(2, 35)
+  assert supported == (sys.platform.startswith("linux") and _glibc.glibc_at_least(2, 35)
                        and _glibc.thp_mode() == "madvise")
 
 

@@ -5,8 +5,7 @@ Pure functions; all randomness comes from explicit PRNG keys (same key, same res
 Conventions (as the official `models/diffusion.py`):
   * N training steps (default 1000), t in {0, ..., N - 1}; alpha_bar[t] = prod_{s <= t} (1 - beta_s),
     so even t = 0 carries a little noise (alpha_bar[0] = 1 - beta_0).
-  * Training draws t ~ U{1, ..., N - 1} and the network predicts x0 directly (a switch,
-    `draw_timesteps`' band, draws part of the batch from a range of t instead: a deviation).
+  * Training draws t ~ U{1, ..., N - 1} and the network predicts x0 directly.
   * DDIM with S steps visits t = 1 + i * (N // S), i = S - 1, ..., 0 (official S = 100:
     991, 981, ..., 11, 1); the step from t = 1 goes to t_prev = 0 and the sampler returns
     the last x0 prediction (the one made at t = 1).
@@ -14,7 +13,7 @@ Conventions (as the official `models/diffusion.py`):
 Diffusion space and the target scale (heatmap representation):
   the forward process runs on x0 = scale * heatmap, heatmap summing to 1 over the voxels of
   each (t, k). The official code uses scale = 1 (its peak, ~0.0024, is drowned by the noise
-  within a few dozen steps; DESIGN.md section 2, "Where we do better", item 1). The
+  within a few dozen steps: docs/deviations.md, "Diffusion space"). The
   denoiser's softmax output p (sums to 1) becomes the x0 prediction `scale * p`
   (`heatmap_to_diffusion`), and a sample x0 goes back with `diffusion_to_heatmap`.
   For the regression representation x0 is joint coordinates; `normalize_voxel_coords`
@@ -156,53 +155,15 @@ def predict_noise(schedule: Schedule, x_t: jax.Array, t: jax.Array, x0_hat: jax.
   return (x_t - jnp.sqrt(abar) * x0_hat) / jnp.sqrt(1.0 - abar)
 
 
-def check_timestep_band(num_steps: int, band, band_prob: float) -> None:
-  """Validate a training-timestep band (`draw_timesteps`); raises ValueError naming the argument."""
+def draw_timesteps(key: jax.Array, shape: tuple[int, ...], num_steps: int) -> jax.Array:
+  """Training timesteps of any `shape` (int32): t ~ U{1, ..., N - 1} (official)."""
   _check_num_steps(num_steps)
-  p = float(band_prob)
-  if not 0.0 <= p <= 1.0:
-    raise ValueError(f"band_prob: expected a probability in [0, 1], got {band_prob!r}")
-  if p == 0.0:
-    return
-  if band is None or len(band) != 2:
-    raise ValueError(f"band: expected (lo, hi) when band_prob > 0, got {band!r}")
-  lo, hi = band
-  if int(lo) != lo or int(hi) != hi or not 1 <= lo <= hi <= num_steps - 1:
-    raise ValueError(f"band: expected integers 1 <= lo <= hi <= num_steps - 1 = {num_steps - 1}, got {band!r}")
+  return jax.random.randint(key, shape, 1, num_steps, dtype=jnp.int32)
 
 
-def draw_timesteps(key: jax.Array, shape: tuple[int, ...], num_steps: int, *, band=None,
-                   band_prob: float = 0.0) -> jax.Array:
-  """Training timesteps of any `shape` (int32): t ~ U{1, ..., N - 1} (official), or, with
-  band_prob > 0, the mixture: with probability band_prob t ~ U{lo, ..., hi}, else
-  t ~ U{1, ..., N - 1} (`timestep_probabilities` gives the law). band_prob = 0 is the
-  official draw (the same t from the same key). Drawing t from another law than the uniform
-  one reweights the x0 objective by p(t) / U(t) (no importance correction is applied)."""
-  check_timestep_band(num_steps, band, band_prob)
-  t = jax.random.randint(key, shape, 1, num_steps, dtype=jnp.int32)
-  if float(band_prob) == 0.0:
-    return t
-  k_in, k_band = jax.random.split(jax.random.fold_in(key, 1))
-  in_band = jax.random.uniform(k_in, shape) < float(band_prob)
-  t_band = jax.random.randint(k_band, shape, int(band[0]), int(band[1]) + 1, dtype=jnp.int32)
-  return jnp.where(in_band, t_band, t)
-
-
-def timestep_probabilities(num_steps: int, *, band=None, band_prob: float = 0.0) -> np.ndarray:
-  """f64[N]: P(t) of `draw_timesteps` (P(0) = 0)."""
-  check_timestep_band(num_steps, band, band_prob)
-  p = np.zeros(num_steps)
-  p[1:] = (1.0 - float(band_prob)) / (num_steps - 1)
-  if float(band_prob) > 0:
-    p[int(band[0]):int(band[1]) + 1] += float(band_prob) / (int(band[1]) - int(band[0]) + 1)
-  return p
-
-
-def sample_timesteps(key: jax.Array, batch_size: int, num_steps: int, *, band=None,
-                     band_prob: float = 0.0) -> jax.Array:
-  """Training timesteps int32[batch_size]: t ~ U{1, ..., num_steps - 1} (official), or the
-  band mixture (`draw_timesteps`)."""
-  return draw_timesteps(key, (batch_size,), num_steps, band=band, band_prob=band_prob)
+def sample_timesteps(key: jax.Array, batch_size: int, num_steps: int) -> jax.Array:
+  """Training timesteps int32[batch_size]: t ~ U{1, ..., num_steps - 1} (official)."""
+  return draw_timesteps(key, (batch_size,), num_steps)
 
 
 def training_inputs(key: jax.Array, schedule: Schedule, x0: jax.Array):
@@ -485,7 +446,7 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
                 noise_rng: str = "jax"):
   """DDIM sampling with an x0-predicting denoiser, as one `lax.scan` (one jit compiles it all).
 
-  Starting from x_T ~ N(0, I) (drawn from `key` unless given), for t = t_{S-1}, ..., t_0 = 1:
+  Starting from x_T ~ N(0, 1) per element (drawn from `key` unless given), for t = t_{S-1}, ..., t_0 = 1:
   x0_hat = guided_x0(denoise_fn, x_t, t, guidance_weight), x_t <- ddim_step(...). Returns the
   last x0 prediction (made at t = 1), exactly as the official sampler.
 
@@ -525,7 +486,7 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
   key_init, key_steps = jax.random.split(key)
   fold, unfold = layout if layout is not None else (lambda x: x, lambda x: x)
 
-  def draw(k):  # N(0, I) of `shape`, folded
+  def draw(k):  # N(0, 1) of `shape`, folded
     if noise_rng == "hash":
       return fold(noise_lib.hash_normal(noise_lib.key_words(k), shape))  # fused: no transpose
     return fold(jax.random.normal(k, shape, jnp.float32))

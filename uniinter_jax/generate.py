@@ -31,10 +31,10 @@ from uniinter_jax.data.sample import Sample
 from uniinter_jax.grid import Grid
 from uniinter_jax.models import Denoiser, make_denoise_fn, sample_layout
 from uniinter_jax.text import TextFeatureCache
-from uniinter_jax.train import checkpoint as ckpt_lib
-from uniinter_jax.train import data as data_lib
-from uniinter_jax.train.setup import Setup
-from uniinter_jax.train.state import create_state
+from uniinter_jax.run import checkpoint as ckpt_lib
+from uniinter_jax.run import data as data_lib
+from uniinter_jax.run.setup import Setup
+from uniinter_jax.run.state import create_state
 
 
 def load_run_config(workdir: str) -> ml_collections.ConfigDict:

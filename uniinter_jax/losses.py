@@ -6,7 +6,7 @@ with squared-L2 terms on the decoded joints (metres by default, since the
 paper grid's voxels are anisotropic), L_sk on the paper's bone vectors
 s = j_parent - j_child, and L_ori = 1 - cos(d0_hat, d0) on the first-frame
 heading (`skeleton.heading`). Every masked mean divides by the mask's sum
-(DESIGN "do better" 2), so padding or out-of-grid joints never dilute a term.
+(docs/deviations.md, "Masked means"), so padding or out-of-grid joints never dilute a term.
 
 Official (`LossConfig.official()`), what the official PyTorch training loop
 computes: each of position, velocity, bone direction (+ its temporal

@@ -15,7 +15,7 @@ import sys
 import time
 
 
-def _status_kib(field: str) -> int:
+def status_kib(field: str) -> int:
   with open("/proc/self/status") as f:
     for line in f:
       if line.startswith(field + ":"):
@@ -50,11 +50,11 @@ def reset_peak() -> None:
 def peak_growth_bytes(fn) -> tuple[float, int]:
   """Runs fn() once; returns (seconds, peak RSS growth in bytes)."""
   reset_peak()
-  base = _status_kib("VmRSS")
+  base = status_kib("VmRSS")
   t0 = time.perf_counter()
   fn()
   dt = time.perf_counter() - t0
-  return dt, (_status_kib("VmHWM") - base) * 1024
+  return dt, (status_kib("VmHWM") - base) * 1024
 
 
 def timings(fn, repeats: int) -> dict:

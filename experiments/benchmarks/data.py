@@ -20,7 +20,7 @@ from experiments.benchmarks import _measure
 
 def _loader_rate(scale: str, workers: int, batches: int) -> dict:
   from experiments.configs import base
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import data as data_lib
   config = base.get_config("unified", scale)
   config.data.num_workers = workers
   b = int(config.train.batch_size)

@@ -217,11 +217,10 @@ def _program(a):
   run, implementation): the training step (one run = one step) or one DDIM sample of
   --ddim-steps denoiser calls (one run = a sample; per call = per sample / --ddim-steps)."""
   import jax
-  from experiments.benchmarks import official
-  from experiments.benchmarks import step as step_bench
+  from experiments.benchmarks import programs
   if a.case == "ddim":
-    setup, _, impl = official.build(a.scale, 1)
-    compile_s, sample, compiled = step_bench.ddim_program(setup, a.ddim_steps, return_compiled=True)
+    setup, _, impl = programs.build(a.scale, 1)
+    compile_s, sample, compiled = programs.ddim_program(setup, a.ddim_steps, return_compiled=True)
 
     def run():
       t0 = time.perf_counter()
@@ -229,8 +228,8 @@ def _program(a):
       return time.perf_counter() - t0
 
     return f"DDIM sample of {a.ddim_steps} denoiser calls, batch 1", compile_s, compiled, run, a.ddim_steps, impl
-  setup, config, impl = official.build(a.scale, a.batch)
-  state, batch, compiled, compile_s = official.step_program(setup, config, impl, a.batch)
+  setup, config, impl = programs.build(a.scale, a.batch)
+  state, batch, compiled, compile_s = programs.step_program(setup, config, impl, a.batch)
   holder = {"state": state}
 
   def run():

@@ -11,7 +11,7 @@ worker process, so an out-of-memory failure cannot poison the next one.
      --max-batch); that batch is compiled and run, halving it until a step runs.
   2. At that batch: min / median step time over --steps steps after the first, samples/s,
      the allocator's peak, and model FLOPs utilisation: 3 x the analytic forward FLOPs
-     (`experiments.benchmarks.model.analytic_forward_flops`; forward + backward, remat's
+     (`uniinter_jax.models.analytic_forward_flops`; forward + backward, remat's
      recomputation not counted) per step over the card's dense bf16 peak (looked up from the
      device kind, or --peak-tflops).
   3. DDIM: one sample, --ddim-steps denoiser calls jitted as one scan, timed on the first call
@@ -27,7 +27,6 @@ import json
 import math
 import os
 import sys
-import time
 
 from experiments import _cli
 from experiments.benchmarks import _measure
@@ -47,19 +46,11 @@ def peak_tflops(device_kind: str) -> float | None:
 
 
 def build(scale: str, batch: int, attention: str, chunk: int):
-  """(setup, config): the unified config at `scale` with bf16 + remat and the fused loss."""
-  import dataclasses
-  from experiments.configs import base
-  from uniinter_jax.train import Setup
-  from uniinter_jax.train.setup import model_config
-  config = base.get_config("unified", scale)
-  model = model_config(config).replace(dtype="bfloat16", remat=True, attention_impl=attention,
-                                       attention_chunk_size=chunk)
-  config.model = dataclasses.asdict(model)
-  config.train.batch_size = batch
-  config.data.text_encoder = "hash"
-  setup = Setup.from_config(config)
-  return dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True)), config
+  """(setup, config, implementation): the unified config at `scale` (`programs.build`) with
+  bf16 + remat, the given attention and the fused loss."""
+  from experiments.benchmarks import programs
+  return programs.build(scale, batch, loss_fused=True, dtype="bfloat16", remat=True,
+                        attention_impl=attention, attention_chunk_size=chunk)
 
 
 def _device_info() -> dict:
@@ -71,18 +62,12 @@ def _device_info() -> dict:
 
 def step_worker(scale: str, batch: int, steps: int, attention: str, chunk: int, compile_only: bool) -> dict:
   import jax
-  from experiments.benchmarks.step import _batch
-  from uniinter_jax.train import create_state, make_train_step
-  setup, config = build(scale, batch, attention, chunk)
-  from experiments.benchmarks.model import analytic_forward_flops
+  from experiments.benchmarks import programs
+  from uniinter_jax.models import analytic_forward_flops
+  setup, config, impl = build(scale, batch, attention, chunk)
   out = {"case": "step", "batch": batch, **_device_info(),
          "model_flops": 3.0 * analytic_forward_flops(setup.model, batch)}
-  state = jax.jit(lambda: create_state(setup, 0))()
-  b = _batch(config, batch)
-  fn = jax.jit(make_train_step(setup), donate_argnums=0)
-  t0 = time.perf_counter()
-  compiled = fn.lower(state, b).compile()
-  out["compile_s"] = time.perf_counter() - t0
+  state, b, compiled, out["compile_s"] = programs.step_program(setup, config, impl, batch)
   mem = compiled.memory_analysis()
   out["xla_bytes"] = int(mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
                          - mem.alias_size_in_bytes)
@@ -105,8 +90,8 @@ def step_worker(scale: str, batch: int, steps: int, attention: str, chunk: int, 
 
 
 def ddim_worker(scale: str, ddim_steps: int, attention: str, chunk: int) -> dict:
-  from experiments.benchmarks.step import ddim_program
-  setup, _ = build(scale, 1, attention, chunk)
+  from experiments.benchmarks.programs import ddim_program
+  setup, _, _ = build(scale, 1, attention, chunk)
   compile_s, run = ddim_program(setup, ddim_steps)
   total = _measure.timings(run, 1)["min_s"]
   return {"case": "ddim", "ddim_steps": ddim_steps, "compile_s": compile_s, "sample_s": total,
@@ -150,7 +135,8 @@ def markdown(results: dict) -> str:
 def main(argv=None) -> int:
   p = _cli.ArgumentParser(prog="python -m experiments.benchmark gpu", description=__doc__.strip(),
     epilog="Examples:\n  python -m experiments.benchmark gpu\n  python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5   # a CPU smoke test\n  python -m experiments.benchmark gpu --max-batch=32 --attention=cudnn\n")
-  p.add_argument("--scale", default="paper", choices=_cli.SCALES, help="config scale: paper (default), small, tiny (the test)")
+  p.add_argument("--scale", default="paper", choices=("paper", "paper_w16", "small", "tiny"),
+                 help="model scale: paper (default), paper_w16, small, tiny (the test)")
   p.add_argument("--steps", type=_cli.positive_int, default=5)
   p.add_argument("--ddim-steps", type=int, default=100)
   p.add_argument("--no-ddim", action="store_true")

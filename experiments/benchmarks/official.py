@@ -44,8 +44,8 @@ from experiments.benchmarks import _measure
 
 MODULE = "experiments.benchmarks.official"
 WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_official_worker.py")
-# (config scale, model preset, frames, grid, width of the official model)
-SCALES = {"paper_w16": ("paper", "paper_w16", 40, 48, 16), "tiny": ("tiny", "tiny", 16, 16, 16)}
+# (frames, grid, width of the official model) of each scale; ours: `programs.build(scale, ...)`
+SCALES = {"paper_w16": (40, 48, 16), "tiny": (16, 16, 16)}
 
 
 def _loadavg() -> str:
@@ -90,53 +90,20 @@ def run_child(cmd: list[str], env: dict | None = None) -> dict:
   return r
 
 
-# ---------------------------------------------------------------------- our side (worker)
-def build(scale: str, batch: int):
-  """(setup, config, num_microbatches): the unified config at `scale` with the model preset,
-  everything else at its defaults ('auto' switches resolved by Setup)."""
-  import dataclasses
-  from experiments.configs import base
-  from uniinter_jax.models import get_preset
-  from uniinter_jax.train import Setup
-  from uniinter_jax.train.setup import implementation
-  config_scale, preset = SCALES[scale][:2]
-  config = base.get_config("unified", config_scale)
-  for k, v in dataclasses.asdict(get_preset(preset)).items():
-    config.model[k] = v
-  config.train.batch_size = batch
-  config.data.text_encoder = "hash"
-  setup = Setup.from_config(config)
-  return setup, config, implementation(config)
-
-
-def step_program(setup, config, impl, batch: int):
-  """(state, batch, compiled step, compile seconds): the initial train state, one batch of the
-  config's loader and `make_train_step` with the implementation's micro-batches, jitted with
-  the state donated, lowered and compiled (timed together)."""
-  import jax
-  from experiments.benchmarks import step as step_bench
-  from uniinter_jax.train import create_state, make_train_step
-  state = jax.jit(lambda: create_state(setup, 0))()
-  b = step_bench._batch(config, batch)
-  fn = jax.jit(make_train_step(setup, num_microbatches=impl["num_microbatches"]), donate_argnums=0)
-  t0 = time.perf_counter()
-  compiled = fn.lower(state, b).compile()
-  return state, b, compiled, time.perf_counter() - t0
-
-
+# ---------------------------------------------------------------------- this implementation's side (worker)
 def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -> dict:
   import jax
   from uniinter_jax.models import count_params
   from uniinter_jax.train import memory as memory_lib
-  from experiments.benchmarks import step as step_bench
+  from experiments.benchmarks import programs
   if case == "ddim":
     batch = 1
-  setup, config, impl = build(scale, batch)
+  setup, config, impl = programs.build(scale, batch)
   out = {"side": "ours", "case": case, "batch": batch, "jax": jax.__version__, "backend": jax.default_backend(),
          "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
          "implementation": impl}
   if case == "step":
-    state, b, compiled, out["compile_s"] = step_program(setup, config, impl, batch)
+    state, b, compiled, out["compile_s"] = programs.step_program(setup, config, impl, batch)
     out["params"] = count_params(state.params)
     memory_lib.release_free_heap()  # as the trainer does (uniinter_jax.train.loop)
     holder = {"state": state}
@@ -145,7 +112,7 @@ def our_worker(case: str, scale: str, batch: int, steps: int, ddim_steps: int) -
       holder["state"], metrics = compiled(holder["state"], b)
       return float(jax.block_until_ready(metrics)["loss"])
   else:
-    out["compile_s"], sample = step_bench.ddim_program(setup, ddim_steps)
+    out["compile_s"], sample = programs.ddim_program(setup, ddim_steps)
     memory_lib.release_free_heap()
 
     def run():
@@ -239,7 +206,7 @@ def main(argv=None) -> int:
   for name in ("rounds", "steps", "batch", "ddim_steps"):
     if getattr(a, name) < 1:
       p.error(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(a, name)}")
-  _, _, frames, grid, width = SCALES[a.scale]
+  frames, grid, width = SCALES[a.scale]
   meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "scale": a.scale,
           "rounds": a.rounds, "batch": a.batch, "load_before": _loadavg(), "cpus": os.cpu_count(),
           "cpu_model": _measure.cpu_model(),

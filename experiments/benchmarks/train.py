@@ -19,10 +19,12 @@ from experiments.benchmarks import _measure
 def _worker(scale: str, steps: int) -> dict:
   import jax
   from experiments.configs import base
-  from uniinter_jax.train import Setup, create_state, make_train_step
-  from uniinter_jax.train import data as data_lib, sharding
+  from uniinter_jax.run import Setup, create_state
+  from uniinter_jax.train import make_train_step
+  from uniinter_jax.run import data as data_lib
+  from uniinter_jax.train import sharding
   _measure.reset_peak()
-  rss0 = _measure._status_kib("VmRSS")
+  rss0 = _measure.status_kib("VmRSS")
   config = base.get_config("unified", scale)
   setup = Setup.from_config(config)
   mesh = sharding.make_mesh()
@@ -48,7 +50,7 @@ def _worker(scale: str, steps: int) -> dict:
   b = int(config.train.batch_size)
   return {"scale": scale, "batch": b, "steps": steps, "compile_and_first_step_s": compile_s,
           "step_s": dt / steps, "samples_per_s": b * steps / dt, "samples_per_s_with_data": b * steps / dt_data,
-          "peak_rss_growth_bytes": (_measure._status_kib("VmHWM") - rss0) * 1024,
+          "peak_rss_growth_bytes": (_measure.status_kib("VmHWM") - rss0) * 1024,
           "device": str(jax.devices()[0].platform), "num_devices": jax.device_count()}
 
 

@@ -45,7 +45,7 @@ def test_read_amass_matches_numpy_lbs_and_turns_z_up_into_y_up(tmp_path, npz_pat
   joints, fps = mf.read_amass(path, str(npz_path))
   assert fps == 60.0 and joints.shape == (13, 22, 3)
   np.testing.assert_allclose(joints, _reference_joints(model, d), rtol=0, atol=FK_TOL)
-  # z up -> y up: the file's +z translation is our +y (AMASS trans has z = 0.9 -> y = 0.9).
+  # z up -> y up: the file's +z translation is the y-up frame's +y (AMASS trans has z = 0.9 -> y = 0.9).
   shifted = dict(d, trans=d["trans"] + [0.0, 0.0, 1.0])
   np.savez(tmp_path / "up.npz", **shifted)
   up, _ = mf.read_amass(tmp_path / "up.npz", str(npz_path))
@@ -125,7 +125,7 @@ def _corpus(tmp_path, fmt, npz_path=None):
 
 def test_motion_corpus_as_training_data(tmp_path):
   from helpers import tiny_run_config
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import data as data_lib
   root, motions = _corpus(tmp_path, "humanml3d")
   c = tiny_run_config("hsi", 8)
   c.data.source, c.data.root, c.data.random_crop, c.data.yaw_augment = "motion", root, False, False
@@ -149,7 +149,7 @@ def test_motion_corpus_as_training_data(tmp_path):
 
 def test_amass_corpus_needs_the_body_model(tmp_path, npz_path):
   from helpers import tiny_run_config
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import data as data_lib
   root, motions = _corpus(tmp_path, "amass")
   c = tiny_run_config("hsi", 4)
   c.data.source, c.data.root, c.data.motion_format = "motion", root, "amass"

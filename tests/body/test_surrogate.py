@@ -6,7 +6,7 @@ import pytest
 
 from uniinter_jax import skeleton as sk
 from uniinter_jax.body import surrogate_points
-from uniinter_jax.data.synthetic import body_points
+from uniinter_jax.body.surrogate import body_points
 
 
 def test_surrogate_points_match_synthetic_and_are_deterministic():

@@ -197,7 +197,7 @@ def test_manip_axes_mirror_text_contact(tmp_path):
   assert isinstance(s, Sample) and s.task == "hoi" and s.dataset == "manip" and s.name == "0"
   assert s.text == "Lift the box."
   assert s.joints.dtype == np.float32 and s.joints.shape == (T, 22, 3)
-  # y/z swap, then left/right relabel: our left wrist is the stored right wrist.
+  # y/z swap, then left/right relabel: the y-up frame's left wrist is the stored right wrist.
   np.testing.assert_allclose(s.joints[:, 20], z_up[:, 21][:, [0, 2, 1]], atol=1e-6)
   np.testing.assert_allclose(s.joints[:, 1], z_up[:, 2][:, [0, 2, 1]], atol=1e-6)
   np.testing.assert_allclose(s.joints[:, 0], z_up[:, 0][:, [0, 2, 1]], atol=1e-6)
@@ -206,7 +206,7 @@ def test_manip_axes_mirror_text_contact(tmp_path):
   (o,) = s.objects
   assert o.name == "largebox"
   np.testing.assert_allclose(o.points, obj[:, :, [0, 2, 1]], atol=1e-6)
-  # The point next to the stored right wrist is in contact with our *left* hand.
+  # The point next to the stored right wrist is in contact with the relabelled *left* hand.
   assert s.contact.shape == (T, 2) and s.contact[:, 0].all() and not s.contact[:, 1].any()
   # Inverse map of scripts/gen_manip.py recovers the stored frame.
   np.testing.assert_allclose(off.official_prediction_frame("manip", s.joints), z_up, atol=1e-6)

@@ -6,7 +6,8 @@ import pytest
 
 from uniinter_jax import Grid, skeleton, uiv
 from uniinter_jax.data.sample import Sample
-from uniinter_jax.data.synthetic import SyntheticConfig, SyntheticDataset, body_points, make_datasets
+from uniinter_jax.body.surrogate import body_points
+from uniinter_jax.data.synthetic import SyntheticConfig, SyntheticDataset, make_datasets
 
 TASKS = ("hoi", "hhi", "hsi", "compound")
 CFG = SyntheticConfig(sequences_per_task=12)

@@ -102,7 +102,7 @@ def test_accuracy_beats_chance(trained, test_windows):
   assert report["test_accuracy"] > 0.5, report
   assert report["test_balanced_accuracy"] > 0.4, report
   # An untrained network with the same normalisation fails the same thresholds.
-  untrained = E.Evaluator(TINY, E._init_params(TINY, jax.random.PRNGKey(1)), ev.feature_mean, ev.feature_std)
+  untrained = E.Evaluator(TINY, E.init_evaluator_params(TINY, jax.random.PRNGKey(1)), ev.feature_mean, ev.feature_std)
   pred = untrained.classify(win)
   per = [np.mean(pred[labels == k] == k) for k in range(K) if np.any(labels == k)]
   assert np.mean(pred == labels) < 0.5 and np.mean(per) < 0.4

@@ -149,11 +149,14 @@ def test_evaluate_runs_every_task_with_baselines(runs, tmp_path):
   json.dumps(res)  # JSON-able
 
 
-def test_a_run_in_the_canonical_frame_is_scored_in_the_main_runs_frame(runs, tmp_path, monkeypatch):
+def test_a_run_in_the_canonical_frame_is_scored_in_the_main_runs_frame(tmp_path, monkeypatch):
   """A baseline prepared with data.canonical_heading samples in its own frame, and its motions
   are scored in the main run's: a stand-in sampler checks the frame it is given and returns each
   window's ground truth in it, which scores 0 cm for both runs only if the frames are converted."""
-  heat, _, _ = runs
+  main_cfg = tiny_run_config("unified", T)
+  main_cfg.data.canonical_heading = False  # the main run in the official frame
+  heat = str(tmp_path / "official_frame")
+  save_untrained_run(heat, main_cfg, step=5)
   cfg = tiny_run_config("unified", T)
   cfg.data.canonical_heading = True
   canon = str(tmp_path / "canon")
@@ -205,7 +208,7 @@ def test_evaluate_cli_writes_markdown_and_json(runs, tmp_path):
 def test_probe_coverage_on_the_probe_and_the_train_split(runs, split):
   from uniinter_jax.data import synthetic as sy
   from uniinter_jax.eval import generative
-  from uniinter_jax.train import data as train_data
+  from uniinter_jax.run import data as train_data
   heat, _, _ = runs
   g = Generator.from_workdir(heat, chunk=4)
   if split == "train":

@@ -84,10 +84,10 @@ def test_auto_denoiser_is_the_explicit_choice_and_close_to_the_faithful_path():
 
 
 def test_auto_training_loss_equals_explicit_and_faithful():
-  from uniinter_jax.train import Setup, create_state
-  from uniinter_jax.train import data as data_lib
+  from uniinter_jax.run import Setup, create_state
+  from uniinter_jax.run import data as data_lib
   from uniinter_jax.train import step as step_lib
-  from uniinter_jax.train.setup import implementation
+  from uniinter_jax.run.setup import implementation
 
   def setup_of(**model):
     c = small_config()
@@ -124,7 +124,7 @@ def test_auto_training_loss_equals_explicit_and_faithful():
 
 
 def test_fingerprint_ignores_the_switches():
-  from uniinter_jax.train.setup import fingerprint
+  from uniinter_jax.run.setup import fingerprint
   c_auto = small_config()
   c_fast = small_config()
   c_fast.model.conv_impl, c_fast.model.attention_impl, c_fast.model.attention_chunk_size = "matmul", "chunked", 128
@@ -141,7 +141,7 @@ def test_fingerprint_ignores_the_switches():
 
 
 def test_num_microbatches_auto():
-  from uniinter_jax.train.setup import num_microbatches
+  from uniinter_jax.run.setup import num_microbatches
   c = small_config()
   assert c.train.num_microbatches == "auto"
   assert num_microbatches(c, backend="cpu") == 1  # 8 * 22 * 8^3 * 4 B = 360 kB per sample
@@ -160,7 +160,7 @@ def test_num_microbatches_auto():
 
 
 def test_noise_rng_resolves_by_backend_and_rejects_unknown_values():
-  from uniinter_jax.train.setup import noise_rng
+  from uniinter_jax.run.setup import noise_rng
   c = small_config()
   assert c.diffusion.noise_rng == "auto"
   assert noise_rng(c, "cpu") == "hash" and noise_rng(c, "gpu") == "rbg" and noise_rng(c, "tpu") == "rbg"

@@ -15,8 +15,10 @@ import numpy as np
 sys.path.insert(0, sys.argv[1])
 from train_helpers import small_config  # noqa: E402
 
-from uniinter_jax.train import Setup, create_state, make_train_step  # noqa: E402
-from uniinter_jax.train import data as data_lib, loop, sharding  # noqa: E402
+from uniinter_jax.run import Setup, create_state
+from uniinter_jax.train import make_train_step  # noqa: E402
+from uniinter_jax.run import data as data_lib
+from uniinter_jax.train import loop, sharding  # noqa: E402
 
 
 def main():

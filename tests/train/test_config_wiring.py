@@ -5,13 +5,14 @@ import pytest
 
 from train_helpers import small_config
 from uniinter_jax.train import loop
-from uniinter_jax.train.setup import Setup
+from uniinter_jax.run.setup import Setup
 
 
 @pytest.mark.parametrize("variant", ["paper", "official"])
 def test_loss_fused_from_config(variant):
   c = small_config()
   c.loss.variant = variant
+  c.loss.units = "voxels" if variant == "official" else "metres"  # the official terms are in voxels
   assert c.loss.fused == "auto" and Setup.from_config(c).loss.fused  # 'auto': fused on every backend
   c.loss.fused = False  # the dense reference stays selectable
   assert not Setup.from_config(c).loss.fused

@@ -7,7 +7,7 @@ import pytest
 
 from train_helpers import small_config
 from uniinter_jax.train import loop
-from uniinter_jax.train.setup import Setup, ema_decay_at
+from uniinter_jax.run.setup import Setup, ema_decay_at
 
 
 def _ema_weights(n: int, gamma: float) -> np.ndarray:
@@ -55,9 +55,10 @@ def test_constant_ema_decay_is_the_decay():
 
 def test_ema_config_is_checked():
   c = small_config()
-  assert c.optim.ema == "constant" and Setup.from_config(c).ema_gamma is None
+  assert c.optim.ema == "power" and Setup.from_config(c).ema_gamma == pytest.approx(6.94)  # the recipe's
+  c.optim.ema = "constant"
+  assert Setup.from_config(c).ema_gamma is None
   c.optim.ema = "power"
-  assert Setup.from_config(c).ema_gamma == pytest.approx(6.94)
   c.optim.ema_gamma = 0.0
   with pytest.raises(ValueError, match=r"config.optim.ema_gamma: expected a finite number > 0, got 0.0"):
     Setup.from_config(c)

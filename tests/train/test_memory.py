@@ -103,8 +103,9 @@ def test_parse_bytes_and_available_memory():
 def test_real_tiny_step_trains_in_microbatches_under_a_limit(tmp_path, capsys):
   """A limit one byte below the whole-batch step's XLA figure: the check picks 2 micro-batches
   (batch 2), trains with them and records them in config.json."""
-  from uniinter_jax.train import data as data_lib, loop, sharding
-  from uniinter_jax.train.setup import Setup
+  from uniinter_jax.run import data as data_lib
+  from uniinter_jax.train import loop, sharding
+  from uniinter_jax.run.setup import Setup
   c = tiny_run_config("hoi", 8)
   c.train.batch_size, c.train.num_steps, c.train.checkpoint_every, c.train.log_every = 2, 1, 1, 1
   setup, mesh = Setup.from_config(c), sharding.make_mesh()

@@ -4,8 +4,8 @@ import pytest
 
 from experiments.configs import base
 from uniinter_jax.text import HashTextEncoder
-from uniinter_jax.train import data as data_lib
-from uniinter_jax.train import fingerprint, fingerprint_diff
+from uniinter_jax.run import data as data_lib
+from uniinter_jax.run import fingerprint, fingerprint_diff
 
 
 def test_text_encoder_from_config_and_checkpoint_fingerprint():

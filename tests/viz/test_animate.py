@@ -47,6 +47,26 @@ def test_gif_from_a_sample_and_a_single_view(tmp_path):
     assert im.info["duration"] == 100
 
 
+def test_png_is_a_sheet_of_evenly_spaced_frames(tmp_path):
+  T = 9
+  gif = animate(_walk(T), None, str(tmp_path / "m.gif"), views=("side",))
+  png = animate(_walk(T), None, str(tmp_path / "m.png"), views=("side",), still_frames=3)
+  with Image.open(gif) as im:
+    w, h = im.size
+    first = np.asarray(im.convert("RGB"))
+    im.seek(4)
+    middle = np.asarray(im.convert("RGB"))
+  sheet = np.asarray(Image.open(png).convert("RGB"))
+  assert sheet.shape == (2 * h, 2 * w, 3)  # frames 0, 4, 8: two to a row, the fourth tile blank
+  # the middle frame, as the GIF drew it (the GIF's 256-colour palette may round a few anti-aliased pixels)
+  assert np.abs(sheet[:h, w:].astype(int) - middle).mean() < 2.0
+  assert np.abs(sheet[:h, :w].astype(int) - first).mean() < 2.0
+  assert np.abs(first.astype(int) - middle).max() > 100  # the two frames differ: the order is tested
+  assert (sheet[h:, w:] == 255).all()
+  with pytest.raises(ValueError, match=r"still_frames: expected 1 <= still_frames <= T = 9, got 10"):
+    animate(_walk(T), None, str(tmp_path / "m.png"), still_frames=10)
+
+
 def test_animate_errors(tmp_path, monkeypatch):
   j = _walk(4)
   with pytest.raises(ValueError, match=r"joints: expected shape \(T, 22, 3\)"):
@@ -55,7 +75,7 @@ def test_animate_errors(tmp_path, monkeypatch):
     animate(j, None, str(tmp_path / "a.gif"), ground_truth=j[:3])
   with pytest.raises(ValueError, match="views: expected"):
     animate(j, None, str(tmp_path / "a.gif"), views=("front",))
-  with pytest.raises(ValueError, match=r"path: expected a file ending in \.gif or \.mp4"):
+  with pytest.raises(ValueError, match=r"path: expected a file ending in \.gif, \.mp4 or \.png"):
     animate(j, None, str(tmp_path / "a.avi"))
   with pytest.raises(ValueError, match=r"entities\.objects\[0\]: expected shape \(T, N, 3\) with T = 4"):
     animate(j, Entities(objects=(np.zeros((5, 10, 3)),)), str(tmp_path / "a.gif"))

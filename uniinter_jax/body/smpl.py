@@ -6,7 +6,7 @@ SMPL+H, SMPL-X; `.npz` or `.pkl`) into a `BodyModel` pytree;
 
   v_shaped = v_template + shapedirs . [betas, expression]
   J        = J_regressor v_shaped                      (rest joints)
-  v_posed  = v_shaped + posedirs . vec(R_j - I), j >= 1 (pose correctives)
+  v_posed  = v_shaped + posedirs . vec(R_j - I_3), j >= 1 (pose correctives)
   G_j      = G_parent(j) [R_j | J_j - J_parent(j)]     (kinematic chain)
   v        = sum_j w_vj (G_j - [0 | G_j J_j]) v_posed   (skinning) + transl
 
@@ -115,7 +115,7 @@ def _read_raw(path: str) -> dict[str, Any]:
       for k in z.files:
         try:
           out[k] = z[k]
-        except ValueError:  # an object array (e.g. SMPL-X part tables) we do not need
+        except ValueError:  # an object array (e.g. SMPL-X part tables) this reader does not need
           continue
       return out
   if ext == ".pkl":
@@ -246,7 +246,7 @@ def load_model(path: str | os.PathLike, *, num_betas: int | None = None,
 def rodrigues(rotvec: jax.Array) -> jax.Array:
   """Axis-angle f[..., 3] (radians) -> rotation matrices f[..., 3, 3].
 
-  R = I + a K + b K^2 with K = [r]_x, a = sin t / t, b = (1 - cos t) / t^2
+  R = I_3 + a K + b K^2 with K = [r]_x, a = sin t / t, b = (1 - cos t) / t^2
   (t = |r|); below t = 1e-3 the Taylor series of a and b is used, so values and
   gradients are finite (and exact to float precision) at r = 0.
   """

@@ -76,7 +76,7 @@ class Plan:
                np.zeros(T), np.zeros(T))
 
 
-def _smooth_polyline(waypoints: np.ndarray, step: float = 0.02) -> np.ndarray:
+def smooth_polyline(waypoints: np.ndarray, step: float = 0.02) -> np.ndarray:
   """Chaikin-smoothed, densely resampled polyline f64[M, 2] through the endpoints."""
   p = np.asarray(waypoints, np.float64)
   for _ in range(3):
@@ -96,7 +96,7 @@ def _smooth_polyline(waypoints: np.ndarray, step: float = 0.02) -> np.ndarray:
 
 def path_length(waypoints) -> float:
   """Length (metres) of the smoothed path through `waypoints` f[K, 2]."""
-  p = _smooth_polyline(waypoints)
+  p = smooth_polyline(waypoints)
   return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
@@ -108,7 +108,7 @@ def walk(plan: Plan, waypoints, t_start: int, speed: float, backward: bool = Fal
   away from the direction of travel. Returns the arrival frame (may be T).
   """
   T = len(plan.yaw)
-  p = _smooth_polyline(waypoints)
+  p = smooth_polyline(waypoints)
   seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
   cum = np.concatenate([[0.0], np.cumsum(seg)])
   total = cum[-1]

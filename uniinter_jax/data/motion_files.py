@@ -1,4 +1,4 @@
-"""Motion files from other datasets -> SMPL-22 joints in our frame (world metres, y up, 30 fps).
+"""Motion files from other datasets -> SMPL-22 joints in this implementation's frame (world metres, y up, 30 fps).
 
 - HumanML3D `new_joints/<id>.npy`: f32[T, 22, 3], 20 fps, y up, metres, SMPL-22 order
   (`read_humanml3d`).
@@ -118,7 +118,7 @@ def read_motion(path: str | os.PathLike, *, format: str | None = None, fps: floa
   """Any supported motion file -> joints f64[F, 22, 3] (metres, y up) at `target_fps`.
 
   Args:
-    path: .npy (HumanML3D new_joints, or our joints f32[T, 22, 3]) or .npz (key `joints`, or
+    path: .npy (HumanML3D new_joints, or joints in this implementation's frame f32[T, 22, 3]) or .npz (key `joints`, or
       AMASS-style `poses` / `trans`).
     format: joints | humanml3d | amass; default from the file: an .npz with `poses` is AMASS,
       an .npz with `joints` or an .npy is joints (at `fps`, default 30).

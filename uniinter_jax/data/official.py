@@ -85,7 +85,7 @@ PERSONS: tuple[str, ...] = ("person1", "person2")
 # minimum distance from its wrist joint (20 left / 21 right of the 22-joint
 # skeleton) to the object's points is below 0.10 m. Source: the OMOMO / CHOIS
 # evaluation code's rule for 22-joint skeletons without finger joints (with
-# finger joints they use the middle fingers and 0.05 m). DESIGN section 4.
+# finger joints they use the middle fingers and 0.05 m; lijiaman/omomo_release, lijiaman/chois_release).
 CONTACT_THRESHOLD_M = contact_lib.CONTACT_THRESHOLD_WRIST  # 0.10 m (OMOMO / CHOIS), one definition in uniinter_jax.contact
 CONTACT_JOINTS: tuple[int, int] = skeleton.WRISTS
 
@@ -326,7 +326,7 @@ def read_behave_captions(path: str | os.PathLike) -> tuple[str, ...]:
 
 
 def official_prediction_frame(dataset_class: str, joints: np.ndarray) -> np.ndarray:
-  """Maps joints from our frame into the frame the official scripts/gen_*.py save predictions in.
+  """Maps joints from this implementation's frame into the frame the official scripts/gen_*.py save predictions in.
 
   manip (gen_manip.py): swap left/right labels, then y and z (back to OMOMO's z up).
   ntu (gen_ntu.py): swap left/right labels, then negate y.

@@ -389,7 +389,7 @@ PARTNER_KEYS = ("joints", "humanml3d", "amass", "body_model", "up", "fps", "poin
 
 
 def _partner(ctx: _Ctx, spec: Any, T: int, seed: int, fps: float = FPS) -> tuple[np.ndarray, Entity]:
-  """The partner's joints f32[T, 22, 3] at 30 fps (from our joints, HumanML3D new_joints or an
+  """The partner's joints f32[T, 22, 3] at 30 fps (from joints in this implementation's frame, HumanML3D new_joints or an
   AMASS-style .npz posed with the user's body model, at any frame rate) and its points."""
   from uniinter_jax.data import motion_files
   if isinstance(spec, str):

@@ -49,6 +49,7 @@ import trimesh
 
 from uniinter_jax import contact
 from uniinter_jax import skeleton as sk
+from uniinter_jax.body.surrogate import body_points
 from uniinter_jax.data import _motion as mo
 from uniinter_jax.data.sample import TASKS, Entity, Sample
 
@@ -247,63 +248,6 @@ def make_datasets(config: SyntheticConfig | None = None, split: str = "train") -
   """One `SyntheticDataset` per task of `config` (default config when None)."""
   config = SyntheticConfig() if config is None else config
   return {t: SyntheticDataset(config, split, t) for t in config.tasks}
-
-
-# --------------------------------------------------------------------------- body surrogate
-
-# Capsule radius (metres) of each bone (bone n - 1 ends at joint n).
-_BONE_RADIUS = np.array([
-    0.09, 0.09, 0.11,  # pelvis -> hips, spine1
-    0.075, 0.075, 0.11,  # thighs, spine2
-    0.055, 0.055, 0.12,  # shins, spine3
-    0.045, 0.045, 0.06,  # feet, neck
-    0.06, 0.06, 0.10,  # collars, head
-    0.05, 0.05, 0.045, 0.045, 0.035, 0.035,  # upper arms (collar->shoulder), upper arms, forearms
-])
-
-
-def body_points(joints: np.ndarray, num_points: int, rng: np.random.Generator) -> np.ndarray:
-  """Points on capsules around the bones: a human-body surrogate.
-
-  Every point has a fixed bone, position along it and angle around it, so the
-  cloud moves rigidly with the bones (the angle is measured in a frame built
-  from the bone and the body's hip axis).
-
-  Args:
-    joints: f[T, 22, 3] joint positions, metres.
-    num_points: N.
-    rng: numpy Generator (consumed for the per-point assignment).
-  Returns:
-    f32[T, N, 3] metres.
-  """
-  j = np.asarray(joints, np.float64)
-  par = np.asarray(sk.BONE_PARENTS)
-  chi = np.asarray(sk.BONE_CHILDREN)
-  a, b = j[:, par], j[:, chi]  # [T, 21, 3]
-  length = np.linalg.norm(b[0] - a[0], axis=-1) + 1e-3
-  area = _BONE_RADIUS * (length + _BONE_RADIUS)
-  bone = rng.choice(len(par), size=num_points, p=area / area.sum())
-  r = _BONE_RADIUS[bone]
-  t = rng.uniform(-0.5, 0.5, num_points) * r / length[bone] + rng.uniform(0.0, 1.0, num_points)
-  theta = rng.uniform(0.0, 2.0 * np.pi, num_points)
-  head = bone == (sk.HEAD - 1)
-  t[head] = rng.uniform(0.6, 1.6, head.sum())  # the head capsule reaches above the head joint
-  A, B = a[:, bone], b[:, bone]  # [T, N, 3]
-  u = B - A
-  u /= np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
-  lat = j[:, sk.LEFT_HIP] - j[:, sk.RIGHT_HIP]
-  lat /= np.linalg.norm(lat, axis=-1, keepdims=True)
-  up = np.array([0.0, 1.0, 0.0])
-  fwd = np.cross(lat, up)
-  e1 = np.cross(u, lat[:, None])
-  alt = np.cross(u, fwd[:, None])
-  n1 = np.linalg.norm(e1, axis=-1, keepdims=True)
-  e1 = np.where(n1 > 0.2, e1, alt)
-  e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
-  e2 = np.cross(u, e1)
-  pts = A + t[None, :, None] * (B - A) + r[None, :, None] * (
-      np.cos(theta)[None, :, None] * e1 + np.sin(theta)[None, :, None] * e2)
-  return pts.astype(np.float32)
 
 
 # --------------------------------------------------------------------------- objects and scenes
@@ -667,7 +611,7 @@ def _detour_path(start, goal, boxes, margin=0.35):
       cands.append([start, c + n * side * r, goal])
   best = None
   for wps in cands:
-    dense = mo._smooth_polyline(np.asarray(wps))
+    dense = mo.smooth_polyline(np.asarray(wps))
     if any(b.contains(dense, 0.22).any() for b in boxes):
       continue
     L = mo.path_length(np.asarray(wps))

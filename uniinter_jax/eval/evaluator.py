@@ -2,8 +2,8 @@
 MultiModality (the ACTOR / ReGenNet protocol, `uniinter_jax.eval.metrics`).
 
 The peers score generated motion on the features of a recognition network
-trained on their real data (T2M's, ReGenNet's). We have no such network for
-our data, so this module trains one on the synthetic benchmark
+trained on their real data (T2M's, ReGenNet's). No such network exists for
+the synthetic benchmark, so this module trains one on the synthetic benchmark
 (`uniinter_jax.data.synthetic`): a 1-D temporal conv encoder over
 canonicalised joint features, with a 64-d embedding (the FID / diversity
 features) and a linear head over action classes derived from the captions
@@ -382,7 +382,7 @@ def jsonable(x):
   return x
 
 
-def _init_params(config: EvaluatorConfig, key):
+def init_evaluator_params(config: EvaluatorConfig, key):
   x = jnp.zeros((1, config.num_frames, NUM_FEATURES), jnp.float32)
   return config.encoder().init(key, x)["params"]
 
@@ -410,7 +410,7 @@ def load_evaluator(path: str) -> Evaluator:
     raise ValueError(f"path: evaluator {path!r} expects {meta.get('num_features')!r} features, "
                      f"expected {NUM_FEATURES}")
   config = EvaluatorConfig.from_dict(meta["config"])
-  abstract = {"params": jax.eval_shape(lambda: _init_params(config, jax.random.PRNGKey(0))),
+  abstract = {"params": jax.eval_shape(lambda: init_evaluator_params(config, jax.random.PRNGKey(0))),
               "feature_mean": jax.ShapeDtypeStruct((NUM_FEATURES,), jnp.float32),
               "feature_std": jax.ShapeDtypeStruct((NUM_FEATURES,), jnp.float32)}
   ckptr = ocp.StandardCheckpointer()
@@ -546,7 +546,7 @@ def train_evaluator(config: EvaluatorConfig | None = None,
   mean = feats.mean(0)
   std = np.maximum(feats.std(0), 1e-3)
   module = config.encoder()
-  params = _init_params(config, jax.random.PRNGKey(config.seed))
+  params = init_evaluator_params(config, jax.random.PRNGKey(config.seed))
   sched = optax.cosine_decay_schedule(config.learning_rate, max(1, config.steps), alpha=0.05)
   opt = optax.adamw(sched, weight_decay=config.weight_decay)
   opt_state = opt.init(params)

@@ -4,6 +4,7 @@ teacher-forced reconstruction curve of a `generate.Generator` (docs/results.md).
   teacher_forced(gen, batch, ts, key)      error of x0_hat(q_sample(x0, t)) against x0, per t
   sensitivity(gen, batch, ts, key)         `probes.noise_sensitivity` per t (cm)
   probe_coverage(gen, task, ...)           modes of S samples per probe condition, diversity
+  sliding_sources(gen, batch, ...)         foot sliding and jitter of the data, teacher-forced x0, samplers
 
 Everything runs at the conditions of a prepared batch (`Generator.prepare`), in the grid frame.
 """
@@ -21,7 +22,7 @@ from uniinter_jax.data import pipeline
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import make_denoise_fn
-from uniinter_jax.train import data as train_data
+from uniinter_jax.run import data as train_data
 
 
 def _x0(gen, joints: jax.Array) -> jax.Array:
@@ -141,3 +142,55 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
           "sample_diversity_cm": float(np.mean([p["sample_diversity_cm"] for p in per])),
           "data_diversity_cm": float(np.mean([p["data_diversity_cm"] for p in per])),
           "per_condition": per}
+
+
+def sliding_sources(gen, batch: dict, *, ts: Sequence[int], samplers: Sequence[tuple[int, float]], key: jax.Array,
+                    num_samples: int = 1) -> dict:
+  """Where a run's foot sliding and jitter come from: the same measures on the data, on the
+  teacher-forced x0 prediction at each t, and on the sampler's output at each (DDIM steps, eta).
+
+  Foot sliding is `metrics.foot_sliding` (OMOMO / CHOIS, the floor estimated on each motion) of
+  each window in its world frame, averaged over the batch's windows (and samples); "accel_ratio"
+  is `probes.temporal_jitter`'s: the motion's mean acceleration over the data's (the joints
+  inside the grid). A source that slides more than the data but stays smooth errs by a drift;
+  one whose acceleration ratio is high errs anew in every frame.
+
+  Args:
+    batch: from `Generator.prepare` (its ground truth is the data row).
+    ts: teacher-forced diffusion steps (x_t = q_sample(x0, t) of the ground truth).
+    samplers: (DDIM steps, eta) pairs, e.g. ((10, 0.0), (10, 1.0), (50, 0.0)).
+    key: PRNG key of the teacher-forced noise and of the samples.
+    num_samples: samples per window of each sampler.
+  Returns:
+    {"data": {"foot_sliding", "accel_ratio" (1)}, "teacher_forced": {t: {...}},
+     "samplers": [{"num_steps", "eta", "foot_sliding", "accel_ratio"}, ...]}.
+  """
+  from uniinter_jax.eval import metrics
+  joints = jnp.asarray(batch["joints"], jnp.float32)
+  gt = np.asarray(joints, np.float64)
+  mask = np.asarray(gen.grid.contains(joints))
+  world_gt = gen.to_world(gt, batch)
+
+  def measures(pred) -> dict:
+    """pred f[B, S, T, K, 3], grid frame."""
+    pred = np.asarray(pred, np.float64)
+    world = gen.to_world(pred, batch)
+    fs = [metrics.foot_sliding(world[b, s]) for b in range(pred.shape[0]) for s in range(pred.shape[1])]
+    rep = lambda x: np.repeat(x[:, None], pred.shape[1], axis=1).reshape((-1,) + x.shape[1:])  # noqa: E731
+    jit = probes.temporal_jitter(pred.reshape((-1,) + pred.shape[2:]), rep(gt), rep(mask))
+    return {"foot_sliding": float(np.mean(fs)), "accel_ratio": jit["accel_ratio"]}
+
+  out = {"data": {"foot_sliding": float(np.mean([metrics.foot_sliding(w) for w in world_gt])), "accel_ratio": 1.0}}
+  predict = predictor(gen, batch)
+  x0 = _x0(gen, joints)
+  out["teacher_forced"] = {}
+  for i, t in enumerate(ts):
+    tb = jnp.full((joints.shape[0],), int(t), jnp.int32)
+    x_t = diffusion.q_sample(gen.setup.schedule, x0, tb, jax.random.normal(jax.random.fold_in(key, i), x0.shape))
+    out["teacher_forced"][int(t)] = measures(np.asarray(predict(x_t, tb))[:, None])
+  out["samplers"] = []
+  for j, (steps, eta) in enumerate(samplers):
+    samples = gen.sample(batch, jax.random.fold_in(key, 10_000 + j), num_samples=int(num_samples),
+                         num_steps=int(steps), eta=float(eta))
+    out["samplers"].append({"num_steps": int(steps), "eta": float(eta), **measures(samples)})
+  return out

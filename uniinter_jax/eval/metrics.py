@@ -8,9 +8,9 @@ Sources (every protocol number below lives in this file, named):
   on motion-recognition features.
 - TRUMANS: goal distance.
 
-Our frame is y up (the peers' is z up): heights are the y coordinate and
+This implementation's frame is y up (the peers' is z up): heights are the y coordinate and
 horizontal displacements use x and z. Inputs are never modified (the peers'
-foot sliding subtracts the floor in place; we do not). Functions take numpy
+foot sliding subtracts the floor in place; this module does not). Functions take numpy
 arrays (or anything `np.asarray` accepts) and return Python floats / dicts;
 lengths are in metres unless a name says cm (`*_cm`), the papers' unit.
 """
@@ -250,7 +250,7 @@ def multimodality(features, labels, rng: np.random.Generator, times: int = MULTI
   """Mean L2 over `times` random same-label pairs per label (ACTOR's quota loop).
 
   labels: int[N] in [0, L); every label in range must occur (ACTOR's loop
-  would otherwise never end: we raise instead).
+  would otherwise never end: this raises instead).
   """
   f = _features("features", features)
   lab = np.asarray(labels).reshape(-1)

@@ -94,7 +94,7 @@ def pooled_contact(rows: list[dict]) -> dict:
 
   The peers macro-average per-sequence scores, which gives 0 to a window without ground
   truth contact even when nothing is predicted; their test windows all contain a grasp,
-  but the windows tiling a whole sequence (walk-up, grasp, carry) need not, so we pool
+  but the windows tiling a whole sequence (walk-up, grasp, carry) need not, so the scores pool
   the counts (the ground truth then scores 1).
   """
   tp, fp, fn = (sum(int(r[f"contact_{k}"]) for r in rows) for k in ("tp", "fp", "fn"))

@@ -28,7 +28,7 @@ from uniinter_jax.data import pipeline
 from uniinter_jax.eval import protocols as P
 from uniinter_jax.generate import Generator
 from uniinter_jax.models import count_params
-from uniinter_jax.train import data as data_lib
+from uniinter_jax.run import data as data_lib
 
 GT, MEAN = "ground truth", "mean motion"
 WINDOW_MODES = ("sliding", "official")

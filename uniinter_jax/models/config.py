@@ -26,6 +26,11 @@ CONV_IMPLS = ("xla", "matmul")
 INPUT_SKIPS = ("none", "jointwise")
 SKIP_BLENDS = ("logits", "mixture")  # `models.skip.blend`
 AUTO = "auto"
+# Fields of earlier versions, removed with the switches they held (measured worse or no better:
+# docs/history/results.md), and the value that meant "off". A config.json that holds them off
+# (every run of those versions but the ablations) still loads.
+REMOVED_FIELDS = {"input_skip_likelihood": False, "output_temporal_kernel": 0, "likelihood_schedule": "cosine",
+                  "likelihood_num_steps": 1000, "likelihood_scale": 1.0, "likelihood_sigma": 3.0}
 # What `ModelConfig.resolved` picks for the 'auto' implementation switches, by
 # `jax.default_backend()`. None of them changes the function the model computes (same
 # parameters, same values to float rounding; tests/models/test_auto.py). CPU: the im2col /
@@ -106,23 +111,7 @@ class ModelConfig:
     input_skip_blend: how the joint-wise skip's gate combines the U-Net's logits with the
       evidence (`models.skip.blend`): 'logits' ((1 - g) unet + g evidence) or 'mixture'
       (the gated mixture of the two distributions, which keeps the floor's contrast where the
-      gate is half open: better from ~1,200 tiny steps, worse at 240; docs/results.md).
-    input_skip_likelihood: add each joint's log-likelihood given its own channel of x_t
-      (`models.skip.likelihood_logits`: the matched filter, the exact posterior of a joint at
-      a voxel centre under a uniform prior, tempered at high SNR) to the U-Net's logits, where
-      the joint-wise skip's gate is closed; heatmap representation only. An ablation, off
-      everywhere: measured worse at the tiny scale (docs/results.md, "Generation").
-    output_temporal_kernel: 0 (official: none) or an odd tap length >= 3 of a filter over
-      frames on the U-Net's logits (`models.layers.temporal_filter`, one tap vector per joint,
-      started at the identity, edge frames replicated), before the joint-wise skip. The
-      U-Net folds frames into channels, and its x0 errors at t = 20-100 are independent from
-      frame to frame (docs/results.md, eighth round): this gives it a direct way to pool
-      neighbouring frames. An ablation, off everywhere: in a 1,200-step tiny run it changed
-      that error by 0.3x at most, and its side taps stayed near 0 (docs/deviations.md).
-    likelihood_schedule, likelihood_num_steps, likelihood_scale, likelihood_sigma: the
-      diffusion that the likelihood assumes (schedule kind, N, the effective target scale of
-      `diffusion.target_scale_for`, the heatmap sigma in voxels). `train.model_config` fills
-      them from `config.diffusion` when the likelihood is on.
+      gate is half open; the recipe's choice, docs/deviations.md).
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
@@ -151,12 +140,6 @@ class ModelConfig:
   input_skip: str = "none"
   input_skip_kernel: int = 3
   input_skip_blend: str = "logits"
-  input_skip_likelihood: bool = False
-  output_temporal_kernel: int = 0
-  likelihood_schedule: str = "cosine"
-  likelihood_num_steps: int = 1000
-  likelihood_scale: float = 1.0
-  likelihood_sigma: float = 3.0
 
   def __post_init__(self):
     # Normalise list-valued fields (e.g. from ml_collections) to tuples so the config hashes.
@@ -228,6 +211,12 @@ class ModelConfig:
     Missing fields keep their defaults; an unknown key raises ValueError listing the fields.
     """
     values = dict(values.to_dict() if hasattr(values, "to_dict") else values)
+    for name, off in REMOVED_FIELDS.items():  # a config.json written before they were removed
+      if name in values:
+        if values[name] != off:
+          raise ValueError(f"ModelConfig.{name}: removed (measured worse or no better, docs/history/results.md); "
+                           f"only its off value {off!r} is accepted, got {values[name]!r}")
+        del values[name]
     unknown = sorted(set(values) - set(cls.__dataclass_fields__))
     if unknown:
       raise ValueError(f"ModelConfig.from_dict: unknown field(s) {unknown}; known: "
@@ -285,23 +274,6 @@ class ModelConfig:
       fail("input_skip_kernel", "an odd int >= 1", self.input_skip_kernel)
     if self.input_skip_blend not in SKIP_BLENDS:
       fail("input_skip_blend", f"one of {SKIP_BLENDS}", self.input_skip_blend)
-    if not isinstance(self.input_skip_likelihood, bool):
-      fail("input_skip_likelihood", "a bool", self.input_skip_likelihood)
-    if self.input_skip_likelihood and self.representation != "heatmap":
-      fail("input_skip_likelihood", "False with representation='regression' (it adds heatmap logits)",
-           self.input_skip_likelihood)
-    k = self.output_temporal_kernel
-    if not isinstance(k, int) or isinstance(k, bool) or not (k == 0 or (k >= 3 and k % 2 == 1)):
-      fail("output_temporal_kernel", "0 (off) or an odd int >= 3", k)
-    if k and self.representation != "heatmap":
-      fail("output_temporal_kernel", "0 with representation='regression' (it filters heatmap logits)", k)
-    if k > self.num_frames:
-      fail("output_temporal_kernel", f"at most num_frames = {self.num_frames}", k)
-    if self.likelihood_num_steps < 2:
-      fail("likelihood_num_steps", "an int >= 2", self.likelihood_num_steps)
-    if not (self.likelihood_scale > 0 and self.likelihood_sigma > 0):
-      fail("likelihood_scale" if not self.likelihood_scale > 0 else "likelihood_sigma", "> 0",
-           self.likelihood_scale if not self.likelihood_scale > 0 else self.likelihood_sigma)
     if not 0.0 <= self.dropout < 1.0:
       fail("dropout", "a rate in [0, 1)", self.dropout)
     factor = 2 ** num_levels

@@ -1,6 +1,6 @@
-"""Weights of the official PyTorch UNet4D <-> our Denoiser variables (pure numpy, no torch).
+"""Weights of the official PyTorch UNet4D <-> this implementation's Denoiser variables (pure numpy, no torch).
 
-The official `state_dict()` names map one to one onto our parameters (docs/model.md lists the
+The official `state_dict()` names map one to one onto the Denoiser's parameters (docs/model.md lists the
 table). Layouts: torch Conv3d weight [C_out, C_in, kX, kY, kZ] <-> Flax [kX, kY, kZ, C_in, C_out];
 a 1x1x1 conv or Linear [C_out, C_in] <-> Dense kernel [C_in, C_out]; GroupNorm weight/bias <->
 scale/bias. Only configs with the official layout convert (one residual block per level,
@@ -120,7 +120,7 @@ _FLAX_NAME = {"norm": {"weight": "scale", "bias": "bias"},
 
 def variables_from_torch(state_dict: Mapping[str, np.ndarray], config: ModelConfig) -> dict:
   """Official UNet4D `state_dict` (name -> numpy array; a 'module.' DDP prefix is stripped)
-  -> our variables {'params': ...} (float32).
+  -> the Denoiser's variables {'params': ...} (float32).
 
   Raises:
     ValueError: a name is missing or left over, or a shape disagrees with `config`.
@@ -155,7 +155,7 @@ def variables_from_torch(state_dict: Mapping[str, np.ndarray], config: ModelConf
 
 
 def variables_to_torch(variables: Mapping, config: ModelConfig) -> dict[str, np.ndarray]:
-  """Inverse of `variables_from_torch`: our variables -> official state_dict (numpy)."""
+  """Inverse of `variables_from_torch`: the Denoiser's variables -> official state_dict (numpy)."""
   params = variables["params"]
   out = {}
   for torch_name, flax_path, kind in module_map(config):

@@ -3,7 +3,7 @@
 The official model is PyTorch; its Conv3d / Linear default init (kaiming_uniform with
 a = sqrt(5)) is kernel ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)), i.e.
 variance_scaling(1/3, fan_in, uniform), and bias ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
-We reproduce that distribution so training dynamics start from the same place.
+That distribution is reproduced so training dynamics start from the same place.
 Arrays are channels-last: volumes [B, X, Y, Z, C].
 """
 from __future__ import annotations
@@ -584,25 +584,3 @@ def upsample_nearest(x: jax.Array, factor: int = 2) -> jax.Array:
   for axis in (1, 2, 3):
     x = jnp.repeat(x, factor, axis=axis)
   return x
-
-
-def temporal_filter(logits: jax.Array, taps: jax.Array, num_frames: int, num_joints: int) -> jax.Array:
-  """A filter over frames of folded motion logits, one tap vector per joint, edges replicated.
-
-  Args:
-    logits: f[B, X, Y, Z, C], C = num_frames * num_joints in the folded layout (channel
-      t * num_joints + k).
-    taps: f[L, num_joints], L odd (the centre tap at L // 2).
-  Returns:
-    f[B, X, Y, Z, C]: out[..., t, k] = sum_l taps[l, k] * logits[..., clip(t + l - L // 2, 0, T - 1), k].
-  """
-  b, *grid, c = logits.shape
-  if c != num_frames * num_joints:
-    raise ValueError(f"logits: expected {num_frames} x {num_joints} = {num_frames * num_joints} channels, got {c}")
-  if taps.ndim != 2 or taps.shape[1] != num_joints or taps.shape[0] % 2 == 0:
-    raise ValueError(f"taps: expected [odd L, {num_joints}], got shape {taps.shape}")
-  r = taps.shape[0] // 2
-  x = logits.reshape(b, *grid, num_frames, num_joints)
-  idx = jnp.clip(jnp.arange(num_frames)[:, None] + jnp.arange(-r, r + 1)[None, :], 0, num_frames - 1)  # [T, L]
-  out = sum(taps[l].astype(x.dtype) * jnp.take(x, idx[:, l], axis=-2) for l in range(taps.shape[0]))
-  return out.reshape(logits.shape)

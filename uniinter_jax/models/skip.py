@@ -39,14 +39,11 @@ logits f32[B, X, Y, Z, C] as well, -> the blended logits f32[B, X, Y, Z, C] (`bl
 """
 from __future__ import annotations
 
-import functools
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uniinter_jax import diffusion
 from uniinter_jax.models.config import SKIP_BLENDS
 from uniinter_jax.models.embeddings import sinusoidal_embedding
 
@@ -148,83 +145,3 @@ class JointwiseSkip(nn.Module):
     if unet_logits is not None:
       return blend(unet_logits, evidence, gate, self.blend)
     return gate * evidence, 1.0 - gate
-
-
-# ------------------------------------------------------------------ the joint's likelihood
-LIKELIHOOD_MIN_SD = 0.4
-"""Smallest posterior standard deviation (voxels) the tempered likelihood allows: the centroid
-of a Gaussian sampled on the voxel lattice lies within 0.086 voxel of its continuous centre at
-sd 0.4 (0.27 at sd 0.25, 0.023 at 0.5), so the softmax expectation stays sub-voxel."""
-
-
-@functools.lru_cache(maxsize=16)
-def likelihood_constants(grid_shape: tuple[int, int, int], sigma: float, schedule: str,
-                         num_steps: int, scale: float):
-  """The fixed arrays of `likelihood_logits` (numpy, float32).
-
-  Returns (mats, norm2, coef, bias): mats = three f32[n, n] with row v the 1-D factor of the
-  heatmap of a joint at voxel centre v (`heatmap.gaussian_factors`: a softmax over the axis);
-  norm2 f32[X, Y, Z] = ||h_v||^2; per step t (f32[N] each), with a = sqrt(abar_t), b^2 = 1 - abar_t,
-  SNR_t^2 = a^2 s^2 ||h_centre||^2 / b^2 and tau_t = min(1, 2 sigma^2 / (MIN_SD^2 SNR_t^2)):
-  coef_t = tau_t a s / b^2 and bias_t = tau_t a^2 s^2 / (2 b^2).
-  """
-  mats = []
-  for n in grid_shape:
-    d = np.arange(n, dtype=np.float64)
-    logit = -(d[None, :] - d[:, None]) ** 2 / (2.0 * sigma ** 2)
-    m = np.exp(logit - logit.max(axis=1, keepdims=True))
-    mats.append(m / m.sum(axis=1, keepdims=True))
-  sq = [np.sum(m * m, axis=1) for m in mats]
-  norm2 = sq[0][:, None, None] * sq[1][None, :, None] * sq[2][None, None, :]
-  centre = norm2[tuple(n // 2 for n in grid_shape)]
-  abar = np.cumprod(1.0 - diffusion.schedule_betas(schedule, num_steps))
-  a2, b2 = abar, np.maximum(1.0 - abar, 1e-12)
-  snr2 = a2 * scale ** 2 * centre / b2
-  tau = np.minimum(1.0, 2.0 * sigma ** 2 / (LIKELIHOOD_MIN_SD ** 2 * snr2))
-  coef = tau * np.sqrt(a2) * scale / b2
-  bias = tau * a2 * scale ** 2 / (2.0 * b2)
-  f32 = lambda v: np.asarray(v, np.float32)
-  return tuple(f32(m) for m in mats), f32(norm2), f32(coef), f32(bias)
-
-
-def likelihood_logits(x: jax.Array, t: jax.Array, *, grid_shape, sigma: float, schedule: str,
-                      num_steps: int, scale: float) -> jax.Array:
-  """Each joint's log-likelihood of sitting at each voxel centre, read from its own channel of x_t.
-
-  With x0 = s h_v (h_v the sum-normalised Gaussian heatmap of a joint at voxel centre v) and
-  x_t = a x0 + b eps (a^2 = abar_t, b^2 = 1 - abar_t, eps white), Bayes gives
-
-      log p(x_t | v) = (a s / b^2) <x_t, h_v> - a^2 s^2 ||h_v||^2 / (2 b^2) + const,
-
-  the matched filter of the known blob shape: under a uniform prior, softmax over v of this is
-  the joint's exact posterior on the lattice. Added to a prior's logits (the U-Net's, which see
-  the conditions and the other joints) it is the posterior under that prior. Where the
-  posterior would be narrower than LIKELIHOOD_MIN_SD (large SNR, small t) it is tempered by
-  tau_t = min(1, 2 sigma^2 / (MIN_SD^2 SNR_t^2)), which keeps its width at MIN_SD: the lattice
-  would otherwise quantise the decoded joint (there the joint-wise skip's blob takes over).
-
-  <x_t, h_v> is three dense 1-D correlations (one n x n matrix per axis; exact at the faces,
-  where h_v is renormalised over the grid as the targets are): 3 n multiply-adds per voxel and
-  channel. No parameters; linear in x_t.
-
-  Args:
-    x: f32[B, X, Y, Z, C], x_t in the folded layout (diffusion space).
-    t: int[B], the diffusion step.
-    grid_shape, sigma (voxels), schedule, num_steps, scale (effective target scale s): what the
-      diffusion that made x_t used (`Setup`).
-  Returns:
-    f32[B, X, Y, Z, C] logits (each channel up to a constant).
-  """
-  grid_shape = tuple(int(n) for n in grid_shape)
-  if x.ndim != 5 or tuple(x.shape[1:4]) != grid_shape:
-    raise ValueError(f"likelihood_logits: x must be f32[B, {grid_shape[0]}, {grid_shape[1]}, "
-                     f"{grid_shape[2]}, C], got shape {tuple(x.shape)}")
-  mats, norm2, coef, bias = likelihood_constants(grid_shape, float(sigma), str(schedule), int(num_steps),
-                                                 float(scale))
-  x = x.astype(jnp.promote_types(x.dtype, jnp.float32))
-  corr = jnp.einsum("ui,bijkc->bujkc", mats[0], x)
-  corr = jnp.einsum("vj,bujkc->buvkc", mats[1], corr)
-  corr = jnp.einsum("wk,buvkc->buvwc", mats[2], corr)
-  c = jnp.asarray(coef)[t][:, None, None, None, None]
-  b = jnp.asarray(bias)[t][:, None, None, None, None]
-  return c * corr - b * jnp.asarray(norm2)[None, :, :, :, None]

@@ -36,8 +36,8 @@ from uniinter_jax.models.blocks import AttentionBlock, Downsample, ResBlock, Ups
 from uniinter_jax.models.conditioner import ConditionPyramid
 from uniinter_jax.models.config import ModelConfig
 from uniinter_jax.models.embeddings import TimeTextEmbedding
-from uniinter_jax.models.layers import Conv3d, Dense, GroupNorm, temporal_filter
-from uniinter_jax.models.skip import JointwiseSkip, likelihood_logits
+from uniinter_jax.models.layers import Conv3d, Dense, GroupNorm
+from uniinter_jax.models.skip import JointwiseSkip
 
 
 def fold_motion(x: jax.Array) -> jax.Array:
@@ -120,15 +120,6 @@ class Denoiser(nn.Module):
       drop_bias = softmax_only and cfg.conv_impl == "matmul" and cfg.input_skip != "jointwise"
       logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(
           h, bias=not drop_bias)
-      if cfg.input_skip_likelihood:  # the U-Net's logits become the prior of the joint's posterior
-        logits = logits.astype(jnp.float32) + likelihood_logits(
-            x_folded, t, grid_shape=cfg.grid_shape, sigma=cfg.likelihood_sigma,
-            schedule=cfg.likelihood_schedule, num_steps=cfg.likelihood_num_steps,
-            scale=cfg.likelihood_scale)
-      if cfg.output_temporal_kernel:
-        L = cfg.output_temporal_kernel
-        taps = self.param("temporal_taps", lambda _, shape: _identity_taps(shape), (L, cfg.num_joints))
-        logits = temporal_filter(logits.astype(jnp.float32), taps, cfg.num_frames, cfg.num_joints)
       if cfg.input_skip == "jointwise":
         logits = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, name="input_skip")(
             x_folded, t, logits.astype(jnp.float32))
@@ -232,11 +223,6 @@ def abstract_params(config: ModelConfig) -> dict:
                         jax.random.key(0))
 
 
-def _identity_taps(shape) -> jax.Array:
-  """f32[L, K] taps of `layers.temporal_filter` that pass the logits through unchanged."""
-  return jnp.zeros(shape, jnp.float32).at[shape[0] // 2].set(1.0)
-
-
 def init_params(config: ModelConfig, key: jax.Array) -> dict:
   """Initialise the denoiser's variables ({'params': ...}) as PyTorch would.
 
@@ -270,9 +256,7 @@ def init_params(config: ModelConfig, key: jax.Array) -> dict:
     names = tuple(k.key for k in path)
     chunk = flat[offset:offset + size].reshape(leaf.shape)
     offset += size
-    if names == ("params", "temporal_taps"):  # the filter over frames starts at the identity
-      leaves.append(_identity_taps(leaf.shape))
-    elif names[-1] == "scale":  # GroupNorm
+    if names[-1] == "scale":  # GroupNorm
       leaves.append(jnp.ones(leaf.shape, leaf.dtype))
     elif names[:-1] in fan_in:  # a conv / linear kernel or bias
       leaves.append((chunk / math.sqrt(fan_in[names[:-1]])).astype(leaf.dtype))

@@ -7,6 +7,7 @@ metrics.jsonl and a progress line. SIGTERM / Ctrl-C save a checkpoint and stop c
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -17,14 +18,14 @@ import ml_collections
 import numpy as np
 
 from uniinter_jax.models import count_params
-from uniinter_jax.train import checkpoint as ckpt_lib
-from uniinter_jax.train import data as data_lib
+from uniinter_jax.run import checkpoint as ckpt_lib
+from uniinter_jax.run import data as data_lib
 from uniinter_jax.train import logging as log_lib
 from uniinter_jax.train import memory as memory_lib
-from uniinter_jax.train import setup as setup_lib
+from uniinter_jax.run import setup as setup_lib
 from uniinter_jax.train import sharding
-from uniinter_jax.train.setup import Setup
-from uniinter_jax.train.state import create_state
+from uniinter_jax.run.setup import Setup
+from uniinter_jax.run.state import create_state
 from uniinter_jax.train.step import make_train_step, term_gradient_norms
 
 # Rough CPU cost of one paper-scale training sample (fwd + bwd ~ 3 x 4.6 TFLOP, ~100 GFLOP/s).
@@ -127,16 +128,23 @@ def memory_plan(config, setup: Setup, mesh, loader, *, limit_bytes: int | None =
                          scale=str(config.get("name", "")))
 
 
-def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = True,
-          memory_limit_bytes: int | None = None) -> dict:
-  """Runs (or resumes) training. Returns {'step', 'metrics' (last logged), 'state'}.
+@dataclasses.dataclass
+class RunPlan:
+  """What a run trains with, before any state exists: the config ('auto' micro-batches and
+  the memory plan's choice resolved), its static Setup, the mesh, the loader, the compiled
+  step (None: compiled at the first step) and the resolved implementation switches."""
+  config: ml_collections.ConfigDict
+  setup: Setup
+  mesh: jax.sharding.Mesh
+  loader: object
+  compiled: object
+  implementation: dict
 
-  memory_check: before the first step, compile the step and check it against the memory
-    there is (`memory_plan`): micro-batches are chosen when that makes it fit (one line says
-    so, and config.json records it), `memory.MemoryPlanError` when nothing does.
-  memory_limit_bytes: the bytes the step may use (default: the device's or the host's
-    available memory times `memory.HEADROOM`).
-  """
+
+def plan_run(config, workdir: str, *, memory_check: bool = True, memory_limit_bytes: int | None = None) -> RunPlan:
+  """Resolves and checks the config, builds the data and, with `memory_check`, compiles the
+  step against the memory there is (`memory_plan`); writes <workdir>/config.json and
+  implementation.json. The caller closes `plan.loader`."""
   impl = setup_lib.implementation(config)  # the 'auto' switches, resolved for this backend
   if config.train.get("num_microbatches", 1) != impl["num_microbatches"]:  # 'auto' -> its int
     values = config.to_dict()
@@ -150,7 +158,6 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
   loader, desc = data_lib.make_loader(config, batch_size=per_process, process_index=jax.process_index(),
                                       process_count=jax.process_count())
   _say(desc)
-  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
   compiled = None
   if memory_check:
     try:
@@ -167,47 +174,50 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
   warn = cpu_warning(config)
   if warn:
     _say(warn)
+  impl["num_microbatches"] = int(config.train.num_microbatches)
   if jax.process_index() == 0:
     with open(os.path.join(workdir, "config.json"), "w") as f:
       f.write(config.to_json_best_effort(indent=2))
+    with open(os.path.join(workdir, "implementation.json"), "w") as f:
+      json.dump(impl, f, indent=2)
+  return RunPlan(config, setup, mesh, loader, compiled, impl)
 
+
+def restore_or_init(plan: RunPlan, workdir: str):
+  """(state, checkpointer, latest saved step or None): the latest checkpoint of `workdir`
+  (state and the loader's position, restored in place), else a fresh state from the seed."""
+  config, setup = plan.config, plan.setup
+  rep = sharding.replicated(plan.mesh)
   seed = int(config.seed)
-  init = jax.jit(lambda: create_state(setup, seed), out_shardings=rep)
   abstract = ckpt_lib.abstract_with_shardings(jax.eval_shape(lambda: create_state(setup, seed)), rep)
   ckpt = ckpt_lib.Checkpointer(workdir, config, keep=int(config.train.keep_checkpoints),
                                async_save=bool(config.train.async_checkpoints))
   latest = ckpt.latest_step()
-  if latest is not None:
-    state, loader_state = ckpt.restore(latest, abstract)
-    loader.restore(loader_state)
-    _say(f"resumed from {ckpt.directory} step {latest}")
-  else:
-    state = init()
+  if latest is None:
+    return jax.jit(lambda: create_state(setup, seed), out_shardings=rep)(), ckpt, None
+  state, loader_state = ckpt.restore(latest, abstract)
+  plan.loader.restore(loader_state)
+  _say(f"resumed from {ckpt.directory} step {latest}")
+  return state, ckpt, latest
+
+
+def run_steps(plan: RunPlan, state, ckpt, workdir: str, *, saved_at: int | None, verbose: bool = True):
+  """Steps from `state` to train.num_steps (or train.stop_at): logs every train.log_every,
+  checkpoints every train.checkpoint_every, at the end and on SIGTERM / Ctrl-C. Returns
+  (state, step, last logged metrics). Closes the checkpointer, the logger and the loader."""
+  config, setup, mesh, loader = plan.config, plan.setup, plan.mesh, plan.loader
+  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
   start = int(jax.device_get(state.step))
   num_steps = int(config.train.num_steps)
-  stop_at = int(config.train.get("stop_at", 0)) or num_steps
-  end = min(num_steps, stop_at)
-  _say(f"model {config.model.get('representation', 'heatmap')}: {count_params(state.params):,} parameters, "
-       f"{mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
-       f"{config.train.batch_size}, steps {start} -> {end}")
-
-  impl["num_microbatches"] = int(config.train.num_microbatches)
-  _say("implementation (backend {backend}; 'auto' resolved): conv {conv_impl}, attention {attention_impl} "
-       "(query blocks {attention_chunk_size}, key blocks {attention_key_chunk_size}), fused loss {loss_fused}, noise {noise_rng}, micro-batches {num_microbatches}".format(**impl))
-  if jax.process_index() == 0:
-    with open(os.path.join(workdir, "implementation.json"), "w") as f:
-      json.dump(impl, f, indent=2)
-  if compiled is not None:
-    p_step = compiled  # the step the memory check compiled (same shardings, donation)
-  else:
-    step_fn = make_train_step(setup, num_microbatches=int(config.train.num_microbatches))
-    p_step = jax.jit(step_fn, in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+  end = min(num_steps, int(config.train.get("stop_at", 0)) or num_steps)
+  compiled = plan.compiled  # the step the memory check compiled (same shardings, donation)
+  p_step = compiled or jax.jit(make_train_step(setup, num_microbatches=int(config.train.num_microbatches)),
+                               in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
   logger = log_lib.MetricsLogger(workdir, enabled=(jax.process_index() == 0))
   progress = log_lib.Progress(num_steps, start, enabled=verbose and jax.process_index() == 0)
   every_ckpt, every_log = int(config.train.checkpoint_every), int(config.train.log_every)
   last_metrics, t_log, n_log = {}, time.perf_counter(), 0
   step = start
-  saved_at = latest
   shares = None
   if bool(config.train.get("log_grad_shares", False)):
     shares = jax.jit(lambda st, b: term_gradient_norms(setup, st.params, b, jax.random.fold_in(st.rng, st.step)))
@@ -251,6 +261,36 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
     ckpt.close()
     logger.close()
     loader.close()
+  return state, step, last_metrics
+
+
+def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = True,
+          memory_limit_bytes: int | None = None) -> dict:
+  """Runs (or resumes) training: `plan_run`, `restore_or_init`, `run_steps`. Returns {'step',
+  'metrics' (last logged), 'state'}.
+
+  memory_check: before the first step, compile the step and check it against the memory
+    there is (`memory_plan`): micro-batches are chosen when that makes it fit (one line says
+    so, and config.json records it), `memory.MemoryPlanError` when nothing does.
+  memory_limit_bytes: the bytes the step may use (default: the device's or the host's
+    available memory times `memory.HEADROOM`).
+  """
+  plan = plan_run(config, workdir, memory_check=memory_check, memory_limit_bytes=memory_limit_bytes)
+  try:
+    state, ckpt, latest = restore_or_init(plan, workdir)
+  except BaseException:
+    plan.loader.close()
+    raise
+  config = plan.config
+  start = int(jax.device_get(state.step))
+  end = min(int(config.train.num_steps), int(config.train.get("stop_at", 0)) or int(config.train.num_steps))
+  _say(f"model {config.model.get('representation', 'heatmap')}: {count_params(state.params):,} parameters, "
+       f"{plan.mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
+       f"{config.train.batch_size}, steps {start} -> {end}")
+  _say("implementation (backend {backend}; 'auto' resolved): conv {conv_impl}, attention {attention_impl} "
+       "(query blocks {attention_chunk_size}, key blocks {attention_key_chunk_size}), fused loss {loss_fused}, "
+       "noise {noise_rng}, micro-batches {num_microbatches}".format(**plan.implementation))
+  state, step, last_metrics = run_steps(plan, state, ckpt, workdir, saved_at=latest, verbose=verbose)
   final = {"step": step, **last_metrics, "param_abs_sum": _abs_sum(state.params)}
   with open(os.path.join(workdir, f"final_metrics.process{jax.process_index()}.json"), "w") as f:
     json.dump(final, f, indent=2)

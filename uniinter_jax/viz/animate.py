@@ -19,7 +19,7 @@ import numpy as np
 
 from uniinter_jax import skeleton as sk
 from uniinter_jax.data.sample import Sample
-from uniinter_jax.viz.plots import ENTITY_COLOURS, VIEWS, _pyplot
+from uniinter_jax.viz.plots import ENTITY_COLOURS, VIEWS, pyplot
 
 SUBJECT_COLOUR = "black"
 TRUTH_COLOUR = "tab:green"
@@ -101,7 +101,7 @@ def _check_motion(name: str, joints, T: int | None = None) -> np.ndarray:
   return j
 
 
-def _subsample(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+def subsample_points(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
   """Keeps at most k points along axis -2 (the same indices in every frame)."""
   n = points.shape[-2]
   if n <= k:
@@ -131,14 +131,16 @@ def checked_inputs(joints, entities, ground_truth):
 def animate(joints: np.ndarray, entities: Entities | Sample | None = None, path: str = "motion.gif", *,
             views: Sequence[str] = ("side", "top"), fps: int = 30, title: str = "",
             ground_truth: np.ndarray | None = None, max_points: int = 400, dpi: int = 72,
-            panel_size: float = 3.6, seed: int = 0) -> str:
-  """Writes an animation of `joints` with its entities; returns `path`.
+            panel_size: float = 3.6, seed: int = 0, still_frames: int = 4) -> str:
+  """Writes an animation of `joints` with its entities (or, to a .png, a still sheet of
+  some of its frames); returns `path`.
 
   Args:
     joints: f32[T, 22, 3] the subject's motion, metres, y up.
     entities: an `Entities` (or a Sample, whose entities are used), frames
       aligned with `joints`; None draws the skeleton alone.
-    path: ends in .gif (Pillow) or .mp4 (needs ffmpeg on PATH).
+    path: ends in .gif (Pillow), .mp4 (needs ffmpeg on PATH) or .png (a still: `still_frames`
+      frames evenly spaced from the first to the last, two to a row).
     views: panels, side by side, from `plots.VIEWS` ("side", "top").
     fps: frames per second of the file.
     title: a caption above the panels (e.g. the text prompt).
@@ -146,8 +148,9 @@ def animate(joints: np.ndarray, entities: Entities | Sample | None = None, path:
     max_points: points per entity kept for drawing (scenes: 4x that).
     dpi, panel_size: resolution and panel size (inches).
     seed: which points the subsampling keeps.
+    still_frames: frames of a .png sheet (>= 1, at most T).
   Returns:
-    path. One frame per motion frame (T frames).
+    path. One frame per motion frame (T frames); a .png holds `still_frames` of them.
   Raises:
     ValueError naming the argument (shapes, views, extension); RuntimeError
     naming ffmpeg when an .mp4 is asked for without it.
@@ -160,20 +163,22 @@ def animate(joints: np.ndarray, entities: Entities | Sample | None = None, path:
   if int(fps) < 1:
     raise ValueError(f"fps: expected >= 1, got {fps}")
   ext = os.path.splitext(path)[1].lower()
-  if ext not in (".gif", ".mp4"):
-    raise ValueError(f"path: expected a file ending in .gif or .mp4, got {path!r}")
+  if ext not in (".gif", ".mp4", ".png"):
+    raise ValueError(f"path: expected a file ending in .gif, .mp4 or .png, got {path!r}")
+  if ext == ".png" and not 1 <= int(still_frames) <= T:
+    raise ValueError(f"still_frames: expected 1 <= still_frames <= T = {T}, got {still_frames}")
   if ext == ".mp4" and shutil.which("ffmpeg") is None:
     raise RuntimeError(f"path: writing {path} (MP4) needs ffmpeg on PATH; install ffmpeg or write a .gif")
   try:
     from PIL import Image
   except ImportError as e:  # pragma: no cover - Pillow ships with matplotlib
     raise ImportError("uniinter_jax.viz.animate needs Pillow: pip install pillow") from e
-  plt = _pyplot()
+  plt = pyplot()
 
   rng = np.random.default_rng(seed)
-  humans = [_subsample(np.asarray(p, np.float32), max_points, rng) for p in ent.humans]
-  objects = [_subsample(np.asarray(p, np.float32), max_points, rng) for p in ent.objects]
-  scenes = [_subsample(np.asarray(p, np.float32), 4 * max_points, rng) for p in ent.scenes]
+  humans = [subsample_points(np.asarray(p, np.float32), max_points, rng) for p in ent.humans]
+  objects = [subsample_points(np.asarray(p, np.float32), max_points, rng) for p in ent.objects]
+  scenes = [subsample_points(np.asarray(p, np.float32), 4 * max_points, rng) for p in ent.scenes]
   partner = None if ent.partner_joints is None else np.asarray(ent.partner_joints, np.float32)
   extent = [j] + ([gt] if gt is not None else []) + ([partner] if partner is not None else []) + humans + objects
   extent += [np.asarray(ent.goal, np.float32)[None]] if ent.goal is not None else []
@@ -243,7 +248,14 @@ def animate(joints: np.ndarray, entities: Entities | Sample | None = None, path:
   finally:
     plt.close(fig)
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-  if ext == ".gif":
+  if ext == ".png":
+    picks = np.unique(np.round(np.linspace(0, T - 1, int(still_frames))).astype(int))
+    tiles = [images[i] for i in picks]
+    cols = min(2, len(tiles))
+    rows = [np.concatenate(tiles[r:r + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[r:r + cols])), axis=1)
+            for r in range(0, len(tiles), cols)]
+    Image.fromarray(np.concatenate(rows, axis=0)).save(path)
+  elif ext == ".gif":
     frames = [Image.fromarray(im) for im in images]
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(round(1000.0 / fps)), loop=0,
                    optimize=False)

@@ -20,7 +20,7 @@ import numpy as np
 
 from uniinter_jax import skeleton as sk
 from uniinter_jax.data.sample import Sample
-from uniinter_jax.viz.animate import Entities, _subsample, checked_inputs
+from uniinter_jax.viz.animate import Entities, subsample_points, checked_inputs
 
 START_COLOUR = np.array([68, 1, 84], np.float64)  # viridis' ends
 END_COLOUR = np.array([253, 231, 37], np.float64)
@@ -109,7 +109,7 @@ def export_glb(path: str, joints: np.ndarray, entities: Entities | Sample | None
                          geom_name=f"partner_t{t:03d}", node_name=f"partner_t{t:03d}")
     else:
       for i, h in enumerate(ent.humans):
-        scene.add_geometry(_cloud(_subsample(np.asarray(h)[t], max_points, rng), PARTNER_RGBA),
+        scene.add_geometry(_cloud(subsample_points(np.asarray(h)[t], max_points, rng), PARTNER_RGBA),
                            geom_name=f"human{i}_t{t:03d}", node_name=f"human{i}_t{t:03d}")
     for i, o in enumerate(ent.objects):
       if ent.object_meshes:
@@ -119,7 +119,7 @@ def export_glb(path: str, joints: np.ndarray, entities: Entities | Sample | None
           g.visual.face_colors = np.tile(np.asarray(OBJECT_RGBA, np.uint8), (len(g.faces), 1))
         name = f"{pm.name or f'object{i}'}_t{t:03d}"
       else:
-        g = _cloud(_subsample(np.asarray(o)[t], max_points, rng), OBJECT_RGBA)
+        g = _cloud(subsample_points(np.asarray(o)[t], max_points, rng), OBJECT_RGBA)
         name = f"object{i}_t{t:03d}"
       scene.add_geometry(g, geom_name=name, node_name=name)
   if ent.scene_meshes:
@@ -132,7 +132,7 @@ def export_glb(path: str, joints: np.ndarray, entities: Entities | Sample | None
     for i, s in enumerate(ent.scenes):
       pts = np.asarray(s)
       pts = pts if pts.ndim == 2 else pts[frames[0]]
-      scene.add_geometry(_cloud(_subsample(pts, 4 * max_points, rng), SCENE_RGBA), geom_name=f"scene{i}",
+      scene.add_geometry(_cloud(subsample_points(pts, 4 * max_points, rng), SCENE_RGBA), geom_name=f"scene{i}",
                          node_name=f"scene{i}")
   if ent.goal is not None:
     g = tm.creation.icosphere(subdivisions=2, radius=0.06)

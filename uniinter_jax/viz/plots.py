@@ -17,7 +17,7 @@ ENTITY_COLOURS = {"humans": "tab:blue", "objects": "tab:orange", "scenes": "0.55
 VIEWS = {"top": (0, 2, "x (m)", "z (m)"), "side": (0, 1, "x (m)", "y (m, up)")}
 
 
-def _pyplot():
+def pyplot():
   try:
     import matplotlib
     matplotlib.use("Agg")
@@ -58,7 +58,7 @@ def plot_sample(ax, sample: Sample, view: str = "side", frames: Sequence[int] | 
   if sample.partner_joints is not None:
     for f in frames:
       draw_skeleton(ax, sample.partner_joints[f], view, color="tab:blue", lw=1.0)
-  cmap = _pyplot().get_cmap("viridis")
+  cmap = pyplot().get_cmap("viridis")
   for i, f in enumerate(frames):
     draw_skeleton(ax, sample.joints[f], view, color=cmap(i / max(len(frames) - 1, 1)), lw=1.6)
   if sample.goal is not None:
@@ -70,7 +70,7 @@ def plot_sample(ax, sample: Sample, view: str = "side", frames: Sequence[int] | 
 
 def render_samples(samples: Sequence[Sample], titles: Sequence[str] | None = None):
   """A figure with one column per sample: a top view above a side view. Returns the figure."""
-  plt = _pyplot()
+  plt = pyplot()
   fig, axes = plt.subplots(2, len(samples), figsize=(4.2 * len(samples), 8.0), squeeze=False)
   for j, s in enumerate(samples):
     plot_sample(axes[0, j], s, "top")

@@ -1,8 +1,8 @@
 """Regenerate official_unet4d_parity.npz from the official PyTorch UNet4D (needs torch).
 
 Usage (any Python with torch >= 1.13 and numpy):
-  git -C <Uni-Inter repo> show HEAD:models/UNet4D.py > /tmp/official_unet4d.py
-  python tests/models/data/make_official_parity.py /tmp/official_unet4d.py tests/models/data/official_unet4d_parity.npz
+  git -C <Uni-Inter repo> show HEAD:models/UNet4D.py > official_unet4d.py
+  python tests/models/data/make_official_parity.py official_unet4d.py tests/models/data/official_unet4d_parity.npz
 
 It instantiates the official class with its base widths 128 set to 8 (source substitution,
 nothing else changed), in_channels (T) = 4, t_dim = 16, fills every state_dict tensor from

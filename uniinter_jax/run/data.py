@@ -18,16 +18,49 @@ MOTION_POINTS = {"max_human_points": 1, "max_object_points": 1, "max_scene_point
 SOURCES = ("auto", "synthetic", "official", "motion")
 
 
+DATA_ROOT_ENV = "UNIINTER_DATA_ROOT"  # the official code's variable (its configs/config.py)
+OFFICIAL_MARKER = "data_splits"  # <root>/data_splits/<class>_<split>.json (docs/data_official.md)
+
+
+def detect_layout(root: str) -> str | None:
+  """'official' (a `data_splits/` folder: the official Uni-Inter layout), 'motion' (the
+  HumanML3D layout: `train.txt` and `texts/`), or None when `root` matches neither."""
+  if os.path.isdir(os.path.join(root, OFFICIAL_MARKER)):
+    return "official"
+  if os.path.isfile(os.path.join(root, "train.txt")) and os.path.isdir(os.path.join(root, "texts")):
+    return "motion"
+  return None
+
+
 def resolve_source(config) -> tuple[str, str | None]:
-  """('synthetic' | 'official' | 'motion', data root or None)."""
-  root = config.data.root or os.environ.get("UNIINTER_DATA") or None
+  """('synthetic' | 'official' | 'motion', data root or None).
+
+  The root is `data.root`, else `$UNIINTER_DATA_ROOT`; with neither, `data.source='auto'`
+  is the synthetic benchmark. A root that is set is never ignored: with 'auto' its layout
+  picks the source, and a root that does not exist or matches no layout is a ValueError
+  naming the folder and the layouts looked for."""
+  root = config.data.root or os.environ.get(DATA_ROOT_ENV) or None
+  where = "data.root" if config.data.root else f"${DATA_ROOT_ENV}"
   source = config.data.source
   if source not in SOURCES:
     raise ValueError(f"data.source: expected one of {', '.join(SOURCES)}, got {source!r}")
+  if root is None:
+    if source in ("official", "motion"):
+      raise ValueError(f"data.source={source} needs data.root (or ${DATA_ROOT_ENV})")
+    return "synthetic", None
+  if source == "synthetic":
+    return source, None
+  if not os.path.isdir(root):
+    raise ValueError(f"data.root: {where} = {root} is not a folder")
+  layout = detect_layout(root)
   if source == "auto":
-    source = "official" if root else "synthetic"
-  if source in ("official", "motion") and not root:
-    raise ValueError(f"data.source={source} needs data.root (or $UNIINTER_DATA)")
+    if layout is None:
+      raise ValueError(
+          f"data.root: {where} = {root} matches no data layout: expected the official Uni-Inter layout "
+          f"({OFFICIAL_MARKER}/ beside processed_data/, behave_t2m/, ntu/, chi3d/ or trumans/; "
+          f"docs/data_official.md) or the HumanML3D layout (train.txt, test.txt, texts/ and new_joints/ "
+          f"or amass/; docs/data.md)")
+    source = layout
   return source, root
 
 

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from uniinter_jax.models import init_params
-from uniinter_jax.train.setup import Setup
+from uniinter_jax.run.setup import Setup
 
 
 @flax.struct.dataclass

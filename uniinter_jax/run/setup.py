@@ -18,6 +18,7 @@ from uniinter_jax import diffusion
 from uniinter_jax.grid import Grid
 from uniinter_jax.losses import LossConfig
 from uniinter_jax.models import ModelConfig
+from uniinter_jax.models.config import REMOVED_FIELDS
 
 
 def _get(config, dotted: str, default=None):
@@ -30,19 +31,9 @@ def _get(config, dotted: str, default=None):
 
 
 def model_config(config) -> ModelConfig:
-  """ModelConfig from `config.model` (every field of the dataclass), 'auto' switches kept;
-  with `input_skip_likelihood`, the likelihood's diffusion fields come from `config.diffusion`."""
+  """ModelConfig from `config.model` (every field of the dataclass), 'auto' switches kept."""
   values = config.model.to_dict() if hasattr(config.model, "to_dict") else dict(config.model)
-  model = ModelConfig.from_dict(values)
-  if model.input_skip_likelihood:  # the likelihood assumes this run's diffusion
-    d = config.diffusion
-    model = model.replace(
-        likelihood_schedule=str(d.schedule), likelihood_num_steps=int(d.num_steps),
-        likelihood_scale=diffusion.target_scale_for(str(d.get("target_norm", "sum")),
-                                                    float(d.target_scale), model.grid_shape,
-                                                    float(d.sigma)),
-        likelihood_sigma=float(d.sigma))
-  return model
+  return ModelConfig.from_dict(values)
 
 
 AUTO = "auto"
@@ -78,7 +69,7 @@ NOISE_RNGS = ("rbg", "hash")
 
 
 def noise_rng(config, backend: str | None = None) -> str:
-  """config.diffusion.noise_rng resolved: the fused step's noise generator (`step._fused_x_t`)
+  """config.diffusion.noise_rng resolved: the fused step's noise generator (`step.fused_x_t`)
   and the heatmap sampler's (`generate.sample_joints`: 'hash' draws with `noise.hash_normal`,
   'rbg' with `jax.random.normal` of the sample's key).
   'auto' -> 'hash' on CPU (`uniinter_jax.noise`: XLA:CPU draws RngBitGenerator's bits at about
@@ -155,8 +146,9 @@ def loss_config(config) -> LossConfig:
   l = config.loss
   fused = fused_loss(config)
   rec_norm = str(l.get("rec_norm", "mean"))
-  if l.variant == "official":
-    return LossConfig.official(fused=fused, rec_norm=rec_norm)
+  if l.variant == "official" and l.units != "voxels":
+    raise ValueError(f"config.loss.units: expected 'voxels' with loss.variant='official' (the official "
+                     f"terms are in voxel units), got {l.units!r}")
   return LossConfig(variant=l.variant, units=l.units, rec_weight=float(l.rec_weight),
                     pos_weight=float(l.pos_weight), vel_weight=float(l.vel_weight),
                     sk_weight=float(l.sk_weight), ori_weight=float(l.ori_weight), rec_norm=rec_norm,
@@ -235,8 +227,6 @@ class Setup:
   p_drop_uiv: float
   p_drop_text: float
   ema_decay: float
-  timestep_band: tuple[int, int] | None = None  # (lo, hi): `diffusion.draw_timesteps`
-  timestep_band_prob: float = 0.0  # official: 0 (t ~ U{1, N - 1})
   noise_rng: str = "rbg"  # the fused step's and the sampler's noise generator: `noise_rng`
   ema_gamma: float | None = None  # None: constant `ema_decay`; else the power EMA (`ema_decay_at`)
 
@@ -246,24 +236,19 @@ class Setup:
     d = config.diffusion
     scale = diffusion.target_scale_for(str(d.get("target_norm", "sum")), float(d.target_scale),
                                        model.grid_shape, float(d.sigma))
-    band_prob = float(d.get("timestep_band_prob", 0.0))
-    band = tuple(int(v) for v in d.get("timestep_band", ())) or None
-    try:
-      diffusion.check_timestep_band(int(d.num_steps), band, band_prob)
-    except ValueError as e:
-      raise ValueError(f"config.diffusion.timestep_band / timestep_band_prob: {e}") from None
+    if float(d.get("timestep_band_prob", 0.0)) > 0:  # a config.json of an earlier version
+      raise ValueError("config.diffusion.timestep_band_prob: the training-timestep band was removed (measured "
+                       "no better, docs/history/results.md); t ~ U{1, N - 1}")
     return cls(model=model, grid=grid_for(model),
                schedule=diffusion.make_schedule(d.schedule, int(d.num_steps)),
                loss=loss_config(config), tx=optimizer(config), lr=learning_rate(config),
                sigma=float(d.sigma), heatmap_eps=float(d.heatmap_eps), target_scale=scale,
                p_drop_uiv=float(d.p_drop_uiv), p_drop_text=float(d.p_drop_text),
-               ema_decay=float(config.optim.ema_decay),
-               timestep_band=band if band_prob > 0 else None, timestep_band_prob=band_prob,
-               noise_rng=noise_rng(config), ema_gamma=ema_gamma(config))
+               ema_decay=float(config.optim.ema_decay), noise_rng=noise_rng(config), ema_gamma=ema_gamma(config))
 
 
 def _text_kind(config) -> str:
-  from uniinter_jax.train.data import text_encoder_kind  # data imports this module's neighbours
+  from uniinter_jax.run.data import text_encoder_kind  # data imports this module's neighbours
   return text_encoder_kind(config)
 
 
@@ -313,6 +298,9 @@ def fingerprint_diff(saved: dict, current: dict) -> list[str]:
     if a == "<missing>" and path.startswith("model.") and path.count(".") == 1 \
         and b == _model_default(path.split(".", 1)[1]):
       return
+    if b == "<missing>" and path.startswith("model.") and path.count(".") == 1 \
+        and REMOVED_FIELDS.get(path.split(".", 1)[1], "<none>") == a:
+      return  # a field removed since the checkpoint was written, saved at its off value
     if isinstance(a, dict) and isinstance(b, dict):
       for k in sorted(set(a) | set(b)):
         walk(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{path}.{k}" if path else k)

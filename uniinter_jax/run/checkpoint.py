@@ -13,7 +13,7 @@ import os
 import jax
 import orbax.checkpoint as ocp
 
-from uniinter_jax.train import setup as setup_lib
+from uniinter_jax.run import setup as setup_lib
 
 
 def _config_json(config) -> dict:
