@@ -233,3 +233,36 @@ def test_probe_coverage_on_the_probe_and_the_train_split(runs, split):
   with pytest.raises(ValueError, match="split"):
     generative.probe_coverage(g, "hoi", num_conditions=1, num_samples=1, num_steps=1, key=jax.random.key(0),
                               split="val")
+
+
+def test_foot_sliding_is_scored_in_the_world_frame(runs, monkeypatch):
+  """A jittery motion has no static toe, so its floor estimate is 0: the world's floor, but 0.9 m
+  above the grid frame's. The protocols score each window in its world frame, as the peers do."""
+  from uniinter_jax.eval import metrics
+  heat, _, _ = runs
+  rng = np.random.default_rng(0)
+
+  def jittery(self, batch, key, *, num_samples=1, **kw):
+    joints = np.asarray(batch["joints"])
+    noise = 0.03 * rng.normal(size=(joints.shape[0], num_samples) + joints.shape[1:])
+    out = (joints[:, None] + noise).astype(np.float32)
+    seen.append((batch, out))
+    return out
+
+  seen = []
+  monkeypatch.setattr(Generator, "sample", jittery)
+  settings = report.Settings(num_sequences=1, num_samples=1, repetitions=1, num_steps=2, chunk=4)
+  res = report.evaluate_runs(heat, [], settings, tasks=["hoi"])
+  (batch, preds), = seen
+  world = Generator.to_world(preds, batch)
+  want = np.mean([metrics.foot_sliding(world[i, 0]) for i in range(world.shape[0])])
+  grid = np.mean([metrics.foot_sliding(preds[i, 0]) for i in range(preds.shape[0])])
+  rows = res["tasks"]["hoi"]["protocols"]["omomo"]["rows"]
+  run = [k for k in rows if k not in (report.GT, report.MEAN)][0]
+  assert rows[run]["foot_sliding"] == pytest.approx(want, rel=1e-6)
+  assert grid > 2 * want  # the grid frame's floor would have counted every frame as a contact
+  gt_world = Generator.to_world(np.asarray(batch["joints"]), batch)
+  assert rows[report.GT]["foot_sliding"] == pytest.approx(
+      np.mean([metrics.foot_sliding(g) for g in gt_world]), rel=1e-6)
+  assert rows[run]["mpjpe_cm"] == pytest.approx(
+      np.mean([metrics.to_cm(metrics.mpjpe(preds[i, 0], batch["joints"][i])) for i in range(len(preds))]), rel=1e-5)

@@ -139,13 +139,19 @@ def _labels(evaluator, texts) -> np.ndarray:
 def _score(protocol: str, preds, batch, *, labels=None, evaluator=None, seed=0, reference=None,
            reference_labels=None) -> dict:
   gts = np.asarray(batch["joints"])
+  # The motion protocols score each window in its world frame, as the peers do: foot sliding
+  # takes heights above a floor estimated from the toes, 0 where no toe is ever static (a
+  # jittery motion), which is the world's floor but 0.9 m above the grid frame's. MPJPE, T-root,
+  # contact and goal distances are the same in either frame (the change of frame is rigid).
+  world = lambda x: Generator.to_world(np.asarray(x), batch)  # noqa: E731
   if protocol in ("omomo", "chois"):
     fn = P.omomo if protocol == "omomo" else P.chois
-    return fn(preds, gts, np.asarray(batch["object_points"]), np.asarray(batch["object_mask"]))
+    return fn(world(preds), world(gts), world(batch["object_points"]), np.asarray(batch["object_mask"]))
   if protocol == "trumans":
     if not np.all(batch["has_goal"]):
       raise ValueError("trumans: every HSI window needs a goal (Sample.goal)")
-    return P.trumans(preds, gts, np.asarray(batch["goal"]), batch.get("is_last"))
+    goals = world(np.asarray(batch["goal"])[:, None])[:, 0]
+    return P.trumans(world(preds), world(gts), goals, batch.get("is_last"))
   if protocol == "regennet":
     if reference is not None:  # the ground-truth row: train windows against the test set
       return P.regennet(reference[:, None], gts, reference_labels, evaluator.embed, seed=seed)
