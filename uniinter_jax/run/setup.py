@@ -21,15 +21,6 @@ from uniinter_jax.models import ModelConfig
 from uniinter_jax.models.config import REMOVED_FIELDS
 
 
-def _get(config, dotted: str, default=None):
-  node = config
-  for part in dotted.split("."):
-    if node is None or part not in node:
-      return default
-    node = node[part]
-  return node
-
-
 def model_config(config) -> ModelConfig:
   """ModelConfig from `config.model` (every field of the dataclass), 'auto' switches kept."""
   values = config.model.to_dict() if hasattr(config.model, "to_dict") else dict(config.model)

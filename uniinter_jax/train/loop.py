@@ -91,6 +91,12 @@ def check_train_config(config) -> None:
     raise ValueError(f"train.stop_at: expected >= 0 (0: no early stop), got {t.stop_at}")
 
 
+def end_step(config) -> int:
+  """The step a run stops at: train.num_steps, or train.stop_at when it is earlier (> 0)."""
+  n = int(config.train.num_steps)
+  return min(n, int(config.train.get("stop_at", 0)) or n)
+
+
 def _abs_sum(tree) -> float:
   """sum |p| over a replicated tree (a cheap checksum that every process can compute)."""
   leaves = [np.abs(np.asarray(jax.device_get(x.addressable_data(0) if hasattr(x, "addressable_data") else x),
@@ -209,7 +215,7 @@ def run_steps(plan: RunPlan, state, ckpt, workdir: str, *, saved_at: int | None,
   rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
   start = int(jax.device_get(state.step))
   num_steps = int(config.train.num_steps)
-  end = min(num_steps, int(config.train.get("stop_at", 0)) or num_steps)
+  end = end_step(config)
   compiled = plan.compiled  # the step the memory check compiled (same shardings, donation)
   p_step = compiled or jax.jit(make_train_step(setup, num_microbatches=int(config.train.num_microbatches)),
                                in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
@@ -283,7 +289,7 @@ def train(config, workdir: str, *, verbose: bool = True, memory_check: bool = Tr
     raise
   config = plan.config
   start = int(jax.device_get(state.step))
-  end = min(int(config.train.num_steps), int(config.train.get("stop_at", 0)) or int(config.train.num_steps))
+  end = end_step(config)
   _say(f"model {config.model.get('representation', 'heatmap')}: {count_params(state.params):,} parameters, "
        f"{plan.mesh.devices.size} device(s) x {jax.process_count()} process(es), global batch "
        f"{config.train.batch_size}, steps {start} -> {end}")
