@@ -22,9 +22,9 @@ The ground-truth and mean-motion rows come from the first run evaluated on each 
 run must have been evaluated with the same settings (split, num_sequences, windows,
 num_samples, repetitions, num_steps, eta, spacing, guidance, seed) on the same test windows;
 otherwise the command stops and names the field. A row is marked `(resumed)` when one of its
-runs continued from a checkpoint: metrics.jsonl shows it when a step is logged twice (the run
-resumed from a checkpoint older than its last log); a resume from the last checkpoint leaves
-no trace, so name such settings with --resumed.
+runs continued from a checkpoint: the trainer writes every resume to RUN/resumes.jsonl. For
+runs trained before it did, metrics.jsonl shows a resume only when a step is logged twice (a
+resume from a checkpoint older than the last log); name other such settings with --resumed.
 
 Writes `ablation.md` and `ablation.json` (every figure of every seed) into --out (a directory,
 or a .md path whose .json goes beside it; default: the first run's eval directory) and prints
@@ -218,7 +218,16 @@ def _training_seed(run_dir: str):
 
 
 def resume_evidence(run_dir: str) -> str | None:
-  """Why metrics.jsonl shows a resume (a step logged again or going back), else None."""
+  """Why the run counts as resumed, else None: the trainer's resumes.jsonl (every resume of a
+  run trained by this version), or metrics.jsonl logging a step again or going back (a resume
+  from a checkpoint older than the last log, in runs trained before the trainer kept that file)."""
+  from uniinter_jax.train import logging as log_lib
+  try:
+    resumes = log_lib.read_resumes(run_dir)
+  except (OSError, ValueError) as e:
+    raise AblateError(f"--runs: {os.path.join(run_dir, log_lib.RESUMES_FILE)} is not JSON lines ({e})") from e
+  if resumes:
+    return f"{log_lib.RESUMES_FILE}: resumed at step " + ", ".join(str(r.get("step")) for r in resumes)
   path = os.path.join(run_dir, "metrics.jsonl")
   if not os.path.isfile(path):
     return None

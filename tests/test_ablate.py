@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from experiments import ablate
+from uniinter_jax.train import logging as log_lib
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -233,6 +234,24 @@ def test_resumed_rows_are_marked(tmp_path, capsys):
   assert "metrics.jsonl logs step 20 after step 30" in md
   line = one_line_error(capsys, f"--runs=unified={a}", "--resumed=unifed", f"--out={out}")
   assert line.startswith("--resumed:") and "'unifed'" in line
+
+
+def test_the_trainers_resume_records_mark_a_row(tmp_path, capsys):
+  # A resume from the last checkpoint leaves metrics.jsonl monotone; the trainer's record shows it.
+  a = make_run(tmp_path, "a", {"hoi": 6.0}, metrics_steps=[10, 20, 30])
+  b = make_run(tmp_path, "b", {"hoi": 7.0}, metrics_steps=[10, 20, 30, 40])
+  for step in (20, 30):
+    log_lib.append_resume(b, {"step": step, "to_step": 40})
+  out = tmp_path / "out"
+  assert run_main(f"--runs=unified={a},regression={b}", f"--out={out}") == 0
+  capsys.readouterr()
+  md = (out / "ablation.md").read_text()
+  table_row(md, "HOI, OMOMO", "unified")
+  assert table_row(md, "HOI, OMOMO", "regression (resumed)")[0] == "7.00"
+  assert "resumes.jsonl: resumed at step 20, 30" in md
+  (tmp_path / "b" / "resumes.jsonl").write_text("{not json\n")
+  line = one_line_error(capsys, f"--runs=unified={a},regression={b}", f"--out={out}")
+  assert line.startswith("--runs:") and "resumes.jsonl is not JSON lines" in line
 
 
 @pytest.mark.parametrize("value, why", [

@@ -44,6 +44,10 @@ def test_resume_is_exact_and_other_config_is_refused(tmp_path):
   assert first["step"] == 2
   second = loop.train(small_config(num_steps=4), str(tmp_path / "b"), verbose=False)
   assert second["step"] == 4
+  assert log_lib.read_resumes(str(tmp_path / "a")) == []
+  (resume,) = log_lib.read_resumes(str(tmp_path / "b"))  # the trainer's record of the resume
+  assert (resume["step"], resume["to_step"], resume["process_count"], resume["device_count"]) == (2, 4, 1, 1)
+  assert resume["time"].endswith("Z")
   for x, y in zip(_params(straight["state"]), _params(second["state"])):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
   np.testing.assert_array_equal(jax.device_get(straight["state"].rng), jax.device_get(second["state"].rng))

@@ -208,3 +208,22 @@ class Progress:
     if self.enabled and self.tty:
       self.stream.write("\n")
       self.stream.flush()
+
+
+RESUMES_FILE = "resumes.jsonl"  # one JSON line per resume of a run (the trainer writes it)
+
+
+def append_resume(workdir: str, row: dict) -> None:
+  """Appends one resume record (the trainer's: 'step' resumed from, 'to_step', 'time' in UTC,
+  'process_count', 'device_count') to <workdir>/resumes.jsonl."""
+  with open(os.path.join(workdir, RESUMES_FILE), "a") as f:
+    f.write(json.dumps(row) + "\n")
+
+
+def read_resumes(workdir: str) -> list[dict]:
+  """The resume records of <workdir>/resumes.jsonl, oldest first ([] when the run never resumed)."""
+  path = os.path.join(workdir, RESUMES_FILE)
+  if not os.path.isfile(path):
+    return []
+  with open(path) as f:
+    return [json.loads(line) for line in f if line.strip()]

@@ -3,7 +3,9 @@
 `train(config, workdir)` builds the data, the mesh and the state, resumes from the latest
 checkpoint in `workdir` if there is one, runs `jax.jit(train_step)` (state replicated and
 donated, batch sharded over ('data',)) and writes checkpoints, TensorBoard events,
-metrics.jsonl and a progress line. SIGTERM / Ctrl-C save a checkpoint and stop cleanly.
+metrics.jsonl and a progress line. SIGTERM / Ctrl-C save a checkpoint and stop cleanly. Each
+resume appends one line to resumes.jsonl (`logging.RESUMES_FILE`): the step it resumed from, when, and
+on how many processes and devices, so a results table can say which runs were resumed.
 """
 from __future__ import annotations
 
@@ -204,6 +206,10 @@ def restore_or_init(plan: RunPlan, workdir: str):
   state, loader_state = ckpt.restore(latest, abstract)
   plan.loader.restore(loader_state)
   _say(f"resumed from {ckpt.directory} step {latest}")
+  if jax.process_index() == 0:
+    log_lib.append_resume(workdir, {"step": int(latest), "to_step": end_step(config),
+                                    "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                                    "process_count": jax.process_count(), "device_count": jax.device_count()})
   return state, ckpt, latest
 
 
