@@ -113,8 +113,9 @@ class ModelConfig:
       (the gated mixture of the two distributions, which keeps the floor's contrast where the
       gate is half open; the recipe's choice, docs/deviations.md).
     input_skip_temporal_kernel: 0 (off) or the odd tap length of the joint-wise skip's learnt
-      filter along each joint's frames (`models.skip.temporal_filter`, started at the identity;
-      docs/deviations.md, "Temporal evidence filter").
+      filter along each joint's frames (`models.skip.temporal_filter`), its taps a function of
+      the diffusion step started at the identity at every step (docs/deviations.md,
+      "Temporal evidence filter").
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
