@@ -31,6 +31,35 @@ def define_spacing_flag(flag_values: flags.FlagValues = flags.FLAGS):
                            flag_values=flag_values)
 
 
+def define_sampler_flags(flag_values: flags.FlagValues = flags.FLAGS):
+  """(--num_steps, --eta) of the sampling CLIs: None unless given, then the run's
+  config.sampling (`sampler_settings`)."""
+  steps = flags.DEFINE_integer("num_steps", None, "DDIM steps (default: the run's config.sampling.num_steps; "
+                               "the recipe's 5, the official 100)", flag_values=flag_values)
+  eta = flags.DEFINE_float("eta", None, "DDIM eta (default: the run's config.sampling.eta; the recipe's 1, "
+                           "the official 0)", flag_values=flag_values)
+  return steps, eta
+
+
+def sampler_settings(workdir: str, num_steps: int | None = None, eta: float | None = None) -> tuple[int, float]:
+  """(DDIM steps, eta): the values given, else the run's config.sampling. A run trained before
+  configs had a sampling section takes its task and scale's current config's."""
+  if num_steps is not None and eta is not None:
+    return int(num_steps), float(eta)
+  from uniinter_jax.generate import load_run_config
+  config = load_run_config(workdir)
+  sampling = config.get("sampling")
+  if sampling is None:
+    from experiments.configs import base
+    task, scale = str(config.get("task", "unified")), str(config.get("scale", DEFAULT_SCALE))
+    if task not in base.TASK_MIX or scale not in base.SCALES:
+      raise ValueError(f"--num_steps: {workdir}/config.json has no sampling section and no known task / scale "
+                       f"({task!r}, {scale!r}); give --num_steps and --eta")
+    sampling = base.get_config(task, scale).sampling
+  return (int(sampling.num_steps) if num_steps is None else int(num_steps),
+          float(sampling.eta) if eta is None else float(eta))
+
+
 def one_line(text) -> str:
   """Whitespace (newlines included) collapsed to single spaces."""
   return re.sub(r"\s+", " ", str(text)).strip()

@@ -15,15 +15,17 @@ Writes `<out>/<name>.md` and `<out>/<name>.json` (checkpoint, protocol, split, s
 counts, every figure) and prints the tables.
 
 The defaults are sized to print the table on a 2-core CPU in minutes after the README's
-tiny training (2 sequences per task, all their windows, 10 DDIM steps); the paper's settings are
-`--num_steps=100 --num_samples=20` over the whole split (`--num_sequences=0`).
+tiny training (2 sequences per task, all their windows). The sampler is the run's
+config.sampling unless --num_steps / --eta say otherwise: the tiny recipe's 5 DDIM steps at
+eta 1, the official and paper configs' 100 at eta 0. The paper's settings are
+`--num_steps=100 --eta=0 --num_samples=20` over the whole split (`--num_sequences=0`).
 
 Examples:
   python -m experiments.evaluate --workdir=runs/hoi_tiny
   python -m experiments.evaluate --workdir=runs/unified_tiny --tasks=hoi,hsi --num_sequences=4
   python -m experiments.evaluate --workdir=runs/unified_tiny --tasks=hoi,hhi,hsi,compound
   python -m experiments.evaluate --workdir=runs/hoi_small --baseline_workdir=runs/hoi_small_regression
-  python -m experiments.evaluate --workdir=runs/hoi_paper --num_steps=100 --num_samples=20 --num_sequences=0
+  python -m experiments.evaluate --workdir=runs/unified_tiny --num_steps=100 --eta=0 --num_samples=20 --num_sequences=0
 """
 from __future__ import annotations
 
@@ -53,8 +55,7 @@ _WINDOWS = flags.DEFINE_enum("windows", "sliding", ["sliding", "official"],
                              "evaluation windows: every T-frame window tiling a sequence, or the official start only", flag_values=FLAGS)
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMOMO best-of; CHOIS repeats)", flag_values=FLAGS)
 _REPS = flags.DEFINE_integer("repetitions", 3, "HHI / HSI: samples per window, i.e. seeds of the protocol", flag_values=FLAGS)
-_DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps (official 100)", flag_values=FLAGS)
-_ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
+_DDIM, _ETA = _cli.define_sampler_flags(FLAGS)
 _SPACING = _cli.define_spacing_flag(FLAGS)
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)", flag_values=FLAGS)
 _SEED = flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
@@ -90,10 +91,11 @@ def main(argv=None) -> int:
 def _evaluate() -> int:
   from uniinter_jax.eval import report
   t0 = time.perf_counter()
-  settings = report.Settings(split=_SPLIT.value, num_sequences=_SEQS.value, windows=_WINDOWS.value, num_samples=_SAMPLES.value,
-                             repetitions=_REPS.value, num_steps=_DDIM.value, eta=_ETA.value,
-                             spacing=_SPACING.value, guidance=_GUIDANCE.value, seed=_SEED.value, chunk=_CHUNK.value)
   workdir = os.path.abspath(_WORKDIR.value)
+  num_steps, eta = _cli.sampler_settings(workdir, _DDIM.value, _ETA.value)  # default: the run's config.sampling
+  settings = report.Settings(split=_SPLIT.value, num_sequences=_SEQS.value, windows=_WINDOWS.value, num_samples=_SAMPLES.value,
+                             repetitions=_REPS.value, num_steps=num_steps, eta=eta,
+                             spacing=_SPACING.value, guidance=_GUIDANCE.value, seed=_SEED.value, chunk=_CHUNK.value)
   evaluator_dir = _EVALUATOR_DIR.value or os.path.join(os.path.dirname(workdir), "evaluators")
   result = report.evaluate_runs(workdir, list(_BASELINES.value), settings, tasks=list(_TASKS.value) or None,
                                 step=_STEP.value, ema=not _NO_EMA.value, evaluator_dir=evaluator_dir,

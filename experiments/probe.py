@@ -44,8 +44,7 @@ _SPLIT = flags.DEFINE_enum("split", "probe", ["probe", "train", "test"],
                            "whose probe conditions: the probe split's (unseen in training) or the train / test "
                            "split's own (train: seen in every mode)", flag_values=FLAGS)
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "samples per probe condition", flag_values=FLAGS)
-_DDIM = flags.DEFINE_integer("num_steps", 10, "DDIM steps", flag_values=FLAGS)
-_ETA = flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
+_DDIM, _ETA = _cli.define_sampler_flags(FLAGS)
 _SPACING = _cli.define_spacing_flag(FLAGS)
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)",
                                 flag_values=FLAGS)
@@ -110,9 +109,10 @@ def _tasks(gen) -> list:
   return list(_TASKS.value)
 
 
-def probe_run(workdir: str, key) -> list[dict]:
-  """One result per checkpoint of `--checkpoints` (default: the latest). The checkpoints share
-  the Generator (so its compiled samplers) and the keys: only the weights differ."""
+def probe_run(workdir: str, key, sampler: tuple[int, float]) -> list[dict]:
+  """One result per checkpoint of `--checkpoints` (default: the latest), sampled with
+  `sampler` = (DDIM steps, eta). The checkpoints share the Generator (so its compiled
+  samplers) and the keys: only the weights differ."""
   from uniinter_jax.generate import Generator
   gen = None
   results = []
@@ -125,11 +125,11 @@ def probe_run(workdir: str, key) -> list[dict]:
       gen = loaded
     else:
       gen.variables, gen.step = loaded.variables, loaded.step
-    results.append(_probe_checkpoint(gen, workdir, key))
+    results.append(_probe_checkpoint(gen, workdir, key, sampler))
   return results
 
 
-def _probe_checkpoint(gen, workdir: str, key) -> dict:
+def _probe_checkpoint(gen, workdir: str, key, sampler: tuple[int, float]) -> dict:
   import jax
   import numpy as np
 
@@ -158,8 +158,8 @@ def _probe_checkpoint(gen, workdir: str, key) -> dict:
                                                   samplers=sliding_samplers(_SLIDING.value),
                                                   key=jax.random.fold_in(k, 3))
     row["probe"] = generative.probe_coverage(gen, task, num_conditions=_CONDS.value, num_samples=_SAMPLES.value,
-                                             num_steps=_DDIM.value, key=jax.random.fold_in(k, 2),
-                                             guidance_weight=_GUIDANCE.value, eta=_ETA.value,
+                                             num_steps=sampler[0], key=jax.random.fold_in(k, 2),
+                                             guidance_weight=_GUIDANCE.value, eta=sampler[1],
                                              split=_SPLIT.value, spacing=_SPACING.value)
     row["wall_s"] = time.perf_counter() - t0
     out["tasks"][task] = row
@@ -233,7 +233,7 @@ def markdown(results: list[dict]) -> str:
 def _probe_line(p: dict) -> str:
   per = ", ".join(f"{c['fractions'][0]:.2f}" for c in p["per_condition"])
   return (f"probe modes {p['modes']} (data {p['probs']}; {p['split']} split, {p['num_conditions']} "
-          f"conditions; DDIM {_DDIM.value} steps, {_SPACING.value}, eta {_ETA.value}): fractions "
+          f"conditions; DDIM {p['num_steps']} steps, {p['spacing']}, eta {p['eta']:g}): fractions "
           f"{[round(f, 2) for f in p['fractions']]}, min over conditions {p['min_fraction']:.2f}; "
           f"{p['modes'][0]} per condition {per}; nearest mode {p['nearest_mode_cm']:.1f} cm; diversity "
           f"{p['sample_diversity_cm']:.1f} cm (data {p['data_diversity_cm']:.1f} cm)")
@@ -268,10 +268,12 @@ def _probe() -> int:
   import jax
   t0 = time.perf_counter()
   key = jax.random.key(int(_SEED.value))
-  results = [r for i, w in enumerate(_WORKDIRS.value) for r in probe_run(w, jax.random.fold_in(key, i))]
+  num_steps, eta = _cli.sampler_settings(_WORKDIRS.value[0], _DDIM.value, _ETA.value)  # the first run's
+  results = [r for i, w in enumerate(_WORKDIRS.value)
+             for r in probe_run(w, jax.random.fold_in(key, i), (num_steps, eta))]
   out = _OUT.value or os.path.join(_WORKDIRS.value[0], "eval")
-  settings = {"num_conditions": _CONDS.value, "num_samples": _SAMPLES.value, "num_steps": _DDIM.value,
-              "eta": _ETA.value, "split": _SPLIT.value, "spacing": _SPACING.value, "guidance": _GUIDANCE.value,
+  settings = {"num_conditions": _CONDS.value, "num_samples": _SAMPLES.value, "num_steps": num_steps,
+              "eta": eta, "split": _SPLIT.value, "spacing": _SPACING.value, "guidance": _GUIDANCE.value,
               "num_windows": _WINDOWS.value, "seed": _SEED.value, "checkpoints": _CKPTS.value,
               "tasks": _TASKS.value, "coverage_only": _COVERAGE_ONLY.value, "sliding": _SLIDING.value,
               "sliding_sequences": _SLIDING_SEQS.value}

@@ -45,8 +45,7 @@ flags.DEFINE_string("dataset", None, "dataset items: only this dataset name (e.g
 flags.DEFINE_list("indices", ["0"], "dataset items: indices within each selected dataset", flag_values=FLAGS)
 flags.DEFINE_string("data_root", None, "dataset items: override the run's data.root", flag_values=FLAGS)
 flags.DEFINE_integer("num_samples", 1, "samples per item", flag_values=FLAGS)
-flags.DEFINE_integer("num_steps", 100, "DDIM steps", flag_values=FLAGS)
-flags.DEFINE_float("eta", 0.0, "DDIM eta", flag_values=FLAGS)
+_cli.define_sampler_flags(FLAGS)
 _cli.define_spacing_flag(FLAGS)
 flags.DEFINE_string("guidance", "none", "classifier-free guidance weight w, or none", flag_values=FLAGS)
 flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
@@ -156,10 +155,11 @@ def _fit_point_limits(gen, samples) -> None:
 
 
 def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None = None, dataset: str | None = None,
-        indices=(0,), data_root: str | None = None, num_samples: int = 1, num_steps: int = 100, eta: float = 0.0,
+        indices=(0,), data_root: str | None = None, num_samples: int = 1, num_steps: int | None = None, eta: float | None = None,
         guidance: float | None = None, spacing: str = "uniform", seed: int = 0, out: str | None = None,
         step: int | None = None, ema: bool = True, formats=("npz", "gif", "glb"), verbose: bool = True) -> list[str]:
-  """Samples every item and writes the outputs; returns the paths written."""
+  """Samples every item and writes the outputs; returns the paths written. num_steps, eta:
+  None takes the run's config.sampling (`_cli.sampler_settings`)."""
   import jax
   import numpy as np
 
@@ -174,6 +174,7 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
   if "mp4" in formats and shutil.which("ffmpeg") is None:
     raise RuntimeError("--formats: mp4 needs ffmpeg on PATH; install ffmpeg or drop mp4 (the GIF needs only Pillow)")
   out = out or os.path.join(workdir, "samples")
+  num_steps, eta = _cli.sampler_settings(workdir, num_steps, eta)
   t0 = time.time()
   gen = Generator.from_workdir(workdir, step=step, ema=ema)
   if not scenes and not split:
@@ -190,7 +191,7 @@ def run(workdir: str, *, scenes=(), split: str | None = None, task: str | None =
   batch = gen.prepare([it.sample for it in items])
   if verbose:
     print(f"loaded step {gen.step} ({'EMA' if ema else 'raw'} weights) from {workdir}; {len(items)} item(s), "
-          f"T = {T}, {num_samples} sample(s) each, {num_steps} DDIM steps ({time.time() - t0:.1f}s)", flush=True)
+          f"T = {T}, {num_samples} sample(s) each, {num_steps} DDIM steps, eta {eta:g} ({time.time() - t0:.1f}s)", flush=True)
   grid_joints = gen.sample(batch, jax.random.PRNGKey(int(seed)), num_samples=num_samples, num_steps=num_steps,
                            eta=eta, guidance_weight=guidance, spacing=spacing)
   world = gen.to_world(grid_joints, batch)

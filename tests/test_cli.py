@@ -116,3 +116,40 @@ def test_train_default_workdir_and_config_names(monkeypatch, tmp_path):
   assert train_cli.main(["train", "--config=unified", "--memory_limit=off"]) == 0
   assert seen["workdir"] == os.path.join("runs", "unified_paper") and seen["config"].scale == "paper"
   assert not seen["memory_check"]
+
+
+def _run_config(path, **sections):
+  import json
+  os.makedirs(path, exist_ok=True)
+  with open(os.path.join(path, "config.json"), "w") as f:
+    json.dump(sections, f)
+  return str(path)
+
+
+def test_the_sampler_defaults_to_the_runs_config(tmp_path):
+  from experiments.configs import base
+  recipe = _run_config(tmp_path / "recipe", **base.get_config("hoi", "tiny").to_dict())
+  assert _cli.sampler_settings(recipe) == (5, 1.0)
+  assert _cli.sampler_settings(recipe, num_steps=100) == (100, 1.0)  # a flag overrides its own field only
+  assert _cli.sampler_settings(recipe, eta=0.0) == (5, 0.0)
+  official = _run_config(tmp_path / "official", **base.get_config("hhi", "official").to_dict())
+  assert _cli.sampler_settings(official) == (100, 0.0)
+  # A run written before configs had a sampling section: its task and scale's config.
+  older = base.get_config("hsi", "tiny").to_dict()
+  del older["sampling"]
+  assert _cli.sampler_settings(_run_config(tmp_path / "older", **older)) == (5, 1.0)
+  unknown = _run_config(tmp_path / "unknown", task="dance", scale="tiny")
+  with pytest.raises(ValueError, match=r"^--num_steps: .*no sampling section.*'dance'"):
+    _cli.sampler_settings(unknown)
+  assert _cli.sampler_settings(unknown, num_steps=3, eta=0.5) == (3, 0.5)
+
+
+def test_evaluate_uses_the_runs_sampler_unless_told(workdir, tmp_path):
+  from experiments import evaluate
+  for args, want in (([], (5, 1.0)), (["--num_steps=2", "--eta=0"], (2, 0.0))):
+    out = tmp_path / ("given" if args else "default")
+    assert evaluate.main(["evaluate", f"--workdir={workdir}", "--num_sequences=1", "--num_samples=1",
+                          f"--out={out}", "--name=e", *args]) == 0
+    import json
+    settings = json.loads((out / "e.json").read_text())["settings"]
+    assert (settings["num_steps"], settings["eta"]) == want

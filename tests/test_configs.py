@@ -64,6 +64,7 @@ OFFICIAL = {
     "optim.ema": "constant",
     "optim.ema_decay": 0.0,  # no EMA: the sampled weights are the trained ones
     "train.num_steps": 500_000,  # config.py max_iter
+    "sampling.num_steps": 100, "sampling.eta": 0.0,  # DDIM, 100 steps, eta 0
     "train.batch_size": 16,  # config.py batch_size 4 per process, train.sh 4 processes
     "train.checkpoint_every": 3000,  # config.py save_freq
     "data.mixing": "official",  # mixed_dataset.py: the datasets' repeats
@@ -92,6 +93,7 @@ RECIPE = {
     "data.synthetic_sequences": 256, "data.random_crop": True, "optim.ema": "power", "optim.ema_gamma": 6.94,
     "optim.lr": 1e-3, "optim.clip_norm": 1.0, "diffusion.sigma": 1.0, "diffusion.target_norm": "l2",
     "loss.rec_norm": "target", "loss.ori_weight": 0.1, "loss.variant": "paper", "seed": 0,
+    "sampling.num_steps": 5, "sampling.eta": 1.0,
 }
 
 

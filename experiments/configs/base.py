@@ -88,6 +88,12 @@ def official(task: str) -> ml_collections.ConfigDict:
   c.optim.ema_decay = 0.0
   c.optim.ema_gamma = 6.94  # power EMA: relative width 0.10 of the run
 
+  # The sampler that evaluate, probe and sample use by default (their --num_steps / --eta
+  # override it): the official DDIM, 100 uniform steps, eta 0.
+  c.sampling = ml_collections.ConfigDict()
+  c.sampling.num_steps = 100
+  c.sampling.eta = 0.0
+
   c.train = ml_collections.ConfigDict()
   c.train.num_steps = 500_000
   c.train.batch_size = 16  # global batch, over all processes and devices
@@ -153,7 +159,8 @@ def paper(task: str) -> ml_collections.ConfigDict:
 def _recipe(c: ml_collections.ConfigDict, scale: str) -> ml_collections.ConfigDict:
   """The generative recipe on the 16^3 grid (docs/results.md): the paper scale's fixes, the
   gated-mixture skip, the canonical heading, 256 synthetic sequences per task, random crops
-  of T = 16, the power EMA, lambda_ori 0.1 and sigma 1 voxel."""
+  of T = 16, the power EMA, lambda_ori 0.1 and sigma 1 voxel; sampled with 5 DDIM steps at
+  eta 1."""
   preset = get_preset(scale)
   for k, v in dataclasses.asdict(preset).items():
     if k not in ("attention_chunk_size", "attention_key_chunk_size", "conv_impl", "attention_impl"):
@@ -169,6 +176,8 @@ def _recipe(c: ml_collections.ConfigDict, scale: str) -> ml_collections.ConfigDi
   c.optim.ema = "power"
   c.optim.clip_norm = 1.0
   c.train.keep_checkpoints = 6
+  c.sampling.num_steps = 5
+  c.sampling.eta = 1.0
   return c
 
 

@@ -136,6 +136,7 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
                 "sample_diversity_cm": _pairwise_cm(x), "data_diversity_cm": float(data_div)})
   fr = np.array([p["fractions"] for p in per])
   return {"modes": list(spec.modes), "probs": list(spec.probs), "split": split, "num_conditions": len(per),
+          "num_steps": int(num_steps), "eta": float(eta), "spacing": spacing,
           "fractions": fr.mean(0).tolist(),
           "min_fraction": float(fr.min()),
           "nearest_mode_cm": float(np.mean([p["nearest_mode_cm"] for p in per])),
