@@ -13,7 +13,7 @@ from uniinter_jax import Grid, diffusion, heatmap
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import Denoiser, ModelConfig, init_params
-from uniinter_jax.models.skip import JointwiseSkip, blend, separable_filter, temporal_filter
+from uniinter_jax.models.skip import JointwiseSkip, blend, separable_filter
 from uniinter_jax.models.unet import fold_motion
 
 
@@ -188,78 +188,6 @@ def test_denoiser_blends_the_unet_and_the_skip_as_configured():
     ModelConfig(**cfg, input_skip="jointwise", input_skip_blend="product")
 
 
-def test_temporal_filter_is_a_correlation_along_each_joints_frames_with_repeated_ends():
-  rng = np.random.default_rng(4)
-  T, K = 5, 3
-  x = rng.normal(size=(2, 3, 2, 4, T * K))
-  taps = rng.normal(size=3)
-  xt = x.reshape(2, 3, 2, 4, T, K)
-  want = np.zeros_like(xt)
-  for t in range(T):
-    for a in range(3):
-      want[..., t, :] += taps[a] * xt[..., min(max(t + a - 1, 0), T - 1), :]
-  got = temporal_filter(jnp.asarray(x, jnp.float32), jnp.asarray(taps, jnp.float32), K)
-  np.testing.assert_allclose(got, want.reshape(x.shape), atol=1e-5)
-  np.testing.assert_array_equal(temporal_filter(jnp.asarray(x, jnp.float32), jnp.array([0.0, 1.0, 0.0]), K),
-                                jnp.asarray(x, jnp.float32))  # the identity taps the skip starts from
-  with pytest.raises(ValueError, match="odd"):
-    temporal_filter(jnp.asarray(x), jnp.ones(2), K)
-  with pytest.raises(ValueError, match="num_joints = 4"):
-    temporal_filter(jnp.asarray(x), jnp.ones(3), 4)
-
-
-def test_temporal_filter_with_one_filter_per_sample():
-  rng = np.random.default_rng(6)
-  T, K = 4, 2
-  x = jnp.asarray(rng.normal(size=(3, 2, 2, 2, T * K)), jnp.float32)
-  taps = jnp.asarray(rng.normal(size=(3, 3)), jnp.float32)
-  got = temporal_filter(x, taps, K)
-  for b in range(3):
-    np.testing.assert_allclose(got[b:b + 1], temporal_filter(x[b:b + 1], taps[b], K), atol=1e-6)
-  with pytest.raises(ValueError, match=r"expected taps \[k\] or \[B = 3, k\], got shape \(2, 3\)"):
-    temporal_filter(x, taps[:2], K)
-
-
-def test_temporal_filter_gradients(x64):
-  rng = np.random.default_rng(5)
-  x = jnp.asarray(rng.normal(size=(1, 2, 2, 2, 4 * 2)))
-  check_grads(lambda x, w: temporal_filter(x, w, 2), (x, jnp.asarray([0.2, 0.5, 0.3])), order=2, modes=("rev",),
-              atol=1e-6, rtol=1e-6)
-  x2 = jnp.asarray(rng.normal(size=(2, 2, 2, 2, 3 * 2)))
-  check_grads(lambda x, w: temporal_filter(x, w, 2), (x2, jnp.asarray(rng.normal(size=(2, 3)))), order=2,
-              modes=("rev",), atol=1e-6, rtol=1e-6)
-
-
-def test_temporal_evidence_carries_less_of_each_frames_noise():
-  """A still joint seen through independent noise in every frame: the learnt temporal filter
-  (here set to [1/4, 1/2, 1/4]) makes the skip's decoded joint move less from frame to frame
-  (the jitter that per-frame evidence carries into a prediction), and leaves a still, clean
-  joint where it is."""
-  grid = Grid.like_paper(16)
-  T, K = 8, 1
-  vox = jnp.full((1, T, K, 3), 7.3)
-  target = heatmap.gaussian_heatmap(grid.voxel_to_world(vox), grid, 1.0) * 6.7
-  noise = 0.04 * jax.random.normal(jax.random.key(7), target.shape)
-  t = jnp.array([20])
-
-  def decode(temporal_kernel, taps_t, x):
-    skip = JointwiseSkip(3, temporal_kernel=temporal_kernel, num_joints=K)
-    v = skip.init(jax.random.key(0), fold_motion(x), t)
-    if temporal_kernel:  # these taps at every step: the head's kernel at 0, its bias the taps
-      v = {"params": {**v["params"], "taps_t": {"kernel": jnp.zeros_like(v["params"]["taps_t"]["kernel"]),
-                                                "bias": jnp.asarray(taps_t, jnp.float32)}}}
-    logits, unet_weight = skip.apply(v, fold_motion(x), t)
-    assert float(unet_weight.max()) < 1.0  # the gate is open: the evidence decides
-    probs = jax.nn.softmax(logits.reshape(1, -1, T * K), axis=1).reshape(logits.shape)
-    return heatmap.expected_voxel(jnp.moveaxis(probs, -1, 1).reshape(1, T, K, 16, 16, 16))[0, :, 0]
-
-  accel = lambda p: float(jnp.mean(jnp.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1)))  # noqa: E731
-  raw = decode(0, None, target + noise)
-  smooth = decode(3, [0.25, 0.5, 0.25], target + noise)
-  assert accel(smooth) < 0.6 * accel(raw)
-  np.testing.assert_allclose(decode(3, [0.25, 0.5, 0.25], target), vox[0, :, 0], atol=0.02)
-
-
 def test_input_skip_config_validation():
   with pytest.raises(ValueError, match="input_skip"):
     ModelConfig(input_skip="dense")
@@ -267,53 +195,16 @@ def test_input_skip_config_validation():
     ModelConfig(input_skip="jointwise", representation="regression")
   with pytest.raises(ValueError, match="input_skip_kernel"):
     ModelConfig(input_skip="jointwise", input_skip_kernel=2)
-  for bad in (2, -1):
-    with pytest.raises(ValueError, match="input_skip_temporal_kernel"):
-      ModelConfig(input_skip="jointwise", input_skip_temporal_kernel=bad)
-
-
-def variables_of(variables):
-  return {"params": variables["params"]["input_skip"]}
-
-
-def test_temporal_switch_starts_as_the_skip_without_it_and_its_taps_follow_the_step():
-  cfg = _micro(input_skip="jointwise", input_skip_blend="mixture")
-  on = cfg.replace(input_skip_temporal_kernel=3)
-  variables = init_params(on, jax.random.key(0))
-  head = variables["params"]["input_skip"]["taps_t"]
-  np.testing.assert_array_equal(head["bias"], [0.0, 1.0, 0.0])
-  np.testing.assert_array_equal(head["kernel"], np.zeros_like(head["kernel"]))
-  off = {"params": {**variables["params"],
-                    "input_skip": {k: v for k, v in variables["params"]["input_skip"].items() if k != "taps_t"}}}
-  grid = Grid.like_paper(8)  # a moving joint's blobs in noise: the skip's gates are open
-  vox = 2.0 + 3.0 * jax.random.uniform(jax.random.key(3), (2, 4, 22, 3))
-  x = heatmap.gaussian_heatmap(grid.voxel_to_world(vox), grid, 1.0) * 6.7
-  x = x + 0.05 * jax.random.normal(jax.random.key(1), x.shape)
-  args = (x, jnp.array([10, 600]), jnp.zeros((2, 4, 8, 8, 8, 3)), jnp.zeros((2, 512)))
-  np.testing.assert_array_equal(Denoiser(on).apply(variables, *args, train=False),
-                                Denoiser(cfg).apply(off, *args, train=False))
-  # With a trained head the filter differs by step: each sample's logits are those of the
-  # skip with that sample's own taps.
-  skip = JointwiseSkip(3, "mixture", temporal_kernel=3, num_joints=22)
-  sv = {"params": dict(variables["params"]["input_skip"])}
-  sv["params"]["taps_t"] = {"kernel": 0.5 * jax.random.normal(jax.random.key(2), head["kernel"].shape),
-                            "bias": head["bias"]}
-  xf = fold_motion(x)
-  both, unet_weight = skip.apply(sv, xf, args[1])
-  assert float(unet_weight.min()) < 0.75  # open gates: the evidence has a say
-  each = [skip.apply(sv, xf[b:b + 1], args[1][b:b + 1])[0] for b in range(2)]
-  np.testing.assert_allclose(both, jnp.concatenate(each), rtol=1e-5, atol=1e-5)
-  np.testing.assert_allclose(both, skip.apply(sv, xf, args[1])[0])  # deterministic
-  assert float(jnp.max(jnp.abs(both - skip.apply(variables_of(variables), xf, args[1])[0]))) > 1e-3
 
 
 def test_removed_fields_load_at_their_off_value_and_are_refused_on():
   """A config.json of an earlier version holds the removed switches; off, it still builds."""
   cfg = ModelConfig.from_dict({"input_skip_likelihood": False, "output_temporal_kernel": 0,
-                               "likelihood_sigma": 3.0, "grid_shape": [16, 16, 16]})
+                               "likelihood_sigma": 3.0, "input_skip_temporal_kernel": 0, "grid_shape": [16, 16, 16]})
   assert cfg == ModelConfig(grid_shape=(16, 16, 16))
-  with pytest.raises(ValueError, match=r"ModelConfig.output_temporal_kernel: removed .* got 3"):
-    ModelConfig.from_dict({"output_temporal_kernel": 3})
+  for field in ("output_temporal_kernel", "input_skip_temporal_kernel"):
+    with pytest.raises(ValueError, match=rf"ModelConfig.{field}: removed .* got 3"):
+      ModelConfig.from_dict({field: 3})
   with pytest.raises(ValueError, match="unknown field"):
     ModelConfig.from_dict({"likelihood_prior": 1})
 

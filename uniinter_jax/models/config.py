@@ -30,7 +30,8 @@ AUTO = "auto"
 # docs/history/results.md), and the value that meant "off". A config.json that holds them off
 # (every run of those versions but the ablations) still loads.
 REMOVED_FIELDS = {"input_skip_likelihood": False, "output_temporal_kernel": 0, "likelihood_schedule": "cosine",
-                  "likelihood_num_steps": 1000, "likelihood_scale": 1.0, "likelihood_sigma": 3.0}
+                  "likelihood_num_steps": 1000, "likelihood_scale": 1.0, "likelihood_sigma": 3.0,
+                  "input_skip_temporal_kernel": 0}
 # What `ModelConfig.resolved` picks for the 'auto' implementation switches, by
 # `jax.default_backend()`. None of them changes the function the model computes (same
 # parameters, same values to float rounding; tests/models/test_auto.py). CPU: the im2col /
@@ -112,10 +113,6 @@ class ModelConfig:
       evidence (`models.skip.blend`): 'logits' ((1 - g) unet + g evidence) or 'mixture'
       (the gated mixture of the two distributions, which keeps the floor's contrast where the
       gate is half open; the recipe's choice, docs/deviations.md).
-    input_skip_temporal_kernel: 0 (off) or the odd tap length of the joint-wise skip's learnt
-      filter along each joint's frames (`models.skip.temporal_filter`), its taps a function of
-      the diffusion step started at the identity at every step (docs/deviations.md,
-      "Temporal evidence filter").
   """
   grid_shape: tuple[int, int, int] = (48, 48, 48)
   num_frames: int = 40
@@ -144,7 +141,6 @@ class ModelConfig:
   input_skip: str = "none"
   input_skip_kernel: int = 3
   input_skip_blend: str = "logits"
-  input_skip_temporal_kernel: int = 0
 
   def __post_init__(self):
     # Normalise list-valued fields (e.g. from ml_collections) to tuples so the config hashes.
@@ -279,9 +275,6 @@ class ModelConfig:
       fail("input_skip_kernel", "an odd int >= 1", self.input_skip_kernel)
     if self.input_skip_blend not in SKIP_BLENDS:
       fail("input_skip_blend", f"one of {SKIP_BLENDS}", self.input_skip_blend)
-    if self.input_skip_temporal_kernel < 0 or (self.input_skip_temporal_kernel and
-                                               self.input_skip_temporal_kernel % 2 == 0):
-      fail("input_skip_temporal_kernel", "0 (off) or an odd int >= 1", self.input_skip_temporal_kernel)
     if not 0.0 <= self.dropout < 1.0:
       fail("dropout", "a rate in [0, 1)", self.dropout)
     factor = 2 ** num_levels

@@ -76,34 +76,6 @@ def separable_filter(x: jax.Array, taps: tuple[jax.Array, jax.Array, jax.Array])
   return x
 
 
-def temporal_filter(x: jax.Array, taps: jax.Array, num_joints: int) -> jax.Array:
-  """'Same' correlation along the frames of every joint's channels, the first and last frame
-  repeated beyond the window's ends.
-
-  Args:
-    x: f32[B, X, Y, Z, T * K] (the folded layout, channel t * K + k).
-    taps: f32[k] (one filter) or f32[B, k] (one per sample), k odd (centre tap at k // 2).
-    num_joints: K.
-  Returns:
-    f32[B, X, Y, Z, T * K]: y[b, ..., t K + j] = sum_a taps[b, a] x[b, ..., clip(t + a - k // 2, 0, T - 1) K + j].
-  """
-  k = taps.shape[-1]
-  if k % 2 == 0:
-    raise ValueError(f"temporal_filter: taps must have odd length, got {k}")
-  if taps.ndim not in (1, 2) or (taps.ndim == 2 and taps.shape[0] != x.shape[0]):
-    raise ValueError(f"temporal_filter: expected taps [k] or [B = {x.shape[0]}, k], got shape {taps.shape}")
-  if x.shape[-1] % num_joints:
-    raise ValueError(f"temporal_filter: expected x [B, X, Y, Z, T * K] with K = num_joints = {num_joints}, "
-                     f"got shape {x.shape}")
-  r = k // 2
-  xt = x.reshape(x.shape[:-1] + (x.shape[-1] // num_joints, num_joints))
-  n = xt.shape[-2]
-  w = taps if taps.ndim == 1 else taps.reshape((taps.shape[0],) + (1,) * (xt.ndim - 1) + (k,))
-  xp = jnp.concatenate([xt[..., :1, :]] * r + [xt] + [xt[..., -1:, :]] * r, axis=-2)
-  y = sum(w[..., a] * jax.lax.slice_in_dim(xp, a, a + n, axis=xp.ndim - 2) for a in range(k))
-  return y.reshape(x.shape)
-
-
 def _delta(k: int):
   def init(key, shape, dtype=jnp.float32):
     del key
@@ -147,18 +119,9 @@ class JointwiseSkip(nn.Module):
     kernel: odd length of each 1-D tap vector.
     blend: how the U-Net's logits and the evidence combine (`blend`), when the call is given
       the U-Net's logits.
-    temporal_kernel: 0 (off), or the odd tap length of a learnt filter along each joint's
-      frames (`temporal_filter`), applied after the spatial one: x_t's noise is new in every
-      frame, and the evidence of one frame alone carries it into the prediction as jitter
-      (docs/deviations.md, "Temporal evidence filter"). Its taps are a function of the step,
-      a linear head `taps_t` on the gain's step features (kernel started at 0, bias at the
-      identity), so the filter can smooth where x_t is noisy and keep each frame where it is not.
-    num_joints: K of the folded layout (used by the temporal filter).
   """
   kernel: int = 3
   blend: str = "logits"
-  temporal_kernel: int = 0
-  num_joints: int = 22
 
   @nn.compact
   def __call__(self, x: jax.Array, t: jax.Array, unet_logits: jax.Array | None = None):
@@ -167,14 +130,9 @@ class JointwiseSkip(nn.Module):
     x = x.astype(jnp.promote_types(x.dtype, jnp.float32))
     taps = tuple(self.param(f"taps_{a}", _delta(self.kernel), (self.kernel,)) for a in "xyz")
     z = separable_filter(x, taps)
+    rms = jnp.sqrt(jnp.mean(jnp.square(z), axis=(1, 2, 3), keepdims=True) + 1e-12)
     h = sinusoidal_embedding(t, _FEATURES)
     h = nn.silu(nn.Dense(_FEATURES, name="gain_fc1")(h))
-    if self.temporal_kernel:
-      taps_t = nn.Dense(self.temporal_kernel, kernel_init=nn.initializers.zeros,
-                        bias_init=_delta(self.temporal_kernel),
-                        name="taps_t")(h)
-      z = temporal_filter(z, taps_t, self.num_joints)
-    rms = jnp.sqrt(jnp.mean(jnp.square(z), axis=(1, 2, 3), keepdims=True) + 1e-12)
     bias = float(np.log(np.expm1(INIT_GAIN)))
     g = nn.softplus(nn.Dense(1, kernel_init=nn.initializers.zeros,
                              bias_init=nn.initializers.constant(bias), name="gain_fc2")(h))

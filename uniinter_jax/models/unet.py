@@ -121,8 +121,7 @@ class Denoiser(nn.Module):
       logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(
           h, bias=not drop_bias)
       if cfg.input_skip == "jointwise":
-        logits = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, cfg.input_skip_temporal_kernel,
-                               cfg.num_joints, name="input_skip")(
+        logits = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, name="input_skip")(
             x_folded, t, logits.astype(jnp.float32))
       if channels_last:
         return logits.astype(jnp.float32)
@@ -243,9 +242,8 @@ def init_params(config: ModelConfig, key: jax.Array) -> dict:
   skip = abstract["params"].get("input_skip") if "params" in abstract else None
   if skip is not None:  # its own initialisers (identity taps, a set gain), not PyTorch's
     abstract = {**abstract, "params": {k: v for k, v in abstract["params"].items() if k != "input_skip"}}
-    skip_params = JointwiseSkip(config.input_skip_kernel, temporal_kernel=config.input_skip_temporal_kernel,
-                                num_joints=config.num_joints).init(
-        jax.random.fold_in(key, 1), jnp.zeros((1, 1, 1, 1, config.num_joints)), jnp.zeros((1,), jnp.int32))["params"]
+    skip_params = JointwiseSkip(config.input_skip_kernel).init(
+        jax.random.fold_in(key, 1), jnp.zeros((1, 1, 1, 1, 1)), jnp.zeros((1,), jnp.int32))["params"]
   leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(abstract)
   fan_in = {}
   for path, leaf in leaves_with_path:
