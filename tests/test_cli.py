@@ -1,6 +1,7 @@
 """The entry points as a user runs them: one-line errors (exit 2, no traceback), --help examples."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -119,7 +120,6 @@ def test_train_default_workdir_and_config_names(monkeypatch, tmp_path):
 
 
 def _run_config(path, **sections):
-  import json
   os.makedirs(path, exist_ok=True)
   with open(os.path.join(path, "config.json"), "w") as f:
     json.dump(sections, f)
@@ -150,6 +150,5 @@ def test_evaluate_uses_the_runs_sampler_unless_told(workdir, tmp_path):
     out = tmp_path / ("given" if args else "default")
     assert evaluate.main(["evaluate", f"--workdir={workdir}", "--num_sequences=1", "--num_samples=1",
                           f"--out={out}", "--name=e", *args]) == 0
-    import json
     settings = json.loads((out / "e.json").read_text())["settings"]
     assert (settings["num_steps"], settings["eta"]) == want

@@ -4,8 +4,8 @@
 checkpoint in `workdir` if there is one, runs `jax.jit(train_step)` (state replicated and
 donated, batch sharded over ('data',)) and writes checkpoints, TensorBoard events,
 metrics.jsonl and a progress line. SIGTERM / Ctrl-C save a checkpoint and stop cleanly. Each
-resume appends one line to resumes.jsonl (`logging.RESUMES_FILE`): the step it resumed from, when, and
-on how many processes and devices, so a results table can say which runs were resumed.
+resume appends one line to resumes.jsonl (`logging.RESUMES_FILE`): the step it resumed from,
+when, and on how many processes and devices, so a results table can say which runs resumed.
 """
 from __future__ import annotations
 
