@@ -107,12 +107,15 @@ def test_floor_command_on_the_tiny_ddim_sample(tmp_path):
   out_conv = [r for r in rep["products"] if 352 in r["rhs"] and 432 in r["lhs"]]
   assert out_conv and sum(r["count"] for r in out_conv) == 3
   assert "per denoiser call" in proc.stdout and "split" not in rep
+  # the tiny recipe's sampler (config.sampling): a noise volume drawn every step at eta 1
+  assert rep["eta"] == 1.0 and "calls at eta 1, batch 1" in proc.stdout
 
 
 def test_floor_flags_are_checked():
   for flag, message in (("--steps=0", "--steps: expected >= 1, got 0"),
                         ("--ddim-steps=0", "--ddim-steps: expected >= 1, got 0"),
-                        ("--split-runs=-1", "--split-runs: expected >= 0, got -1")):
+                        ("--split-runs=-1", "--split-runs: expected >= 0, got -1"),
+                        ("--eta=-0.5", "--eta: expected >= 0, got -0.5")):
     proc = subprocess.run([sys.executable, "-m", "experiments.benchmark", "floor", flag], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2 and message in proc.stderr

@@ -4,7 +4,8 @@
 
 1. Compiles the real training step (the `official` benchmark's build: the unified config at the
    scale, the config's `auto` switches), or with `--case ddim` the `official` benchmark's DDIM
-   sample of `--ddim-steps` denoiser calls, and reads its optimised HLO (`compiled.as_text()`).
+   sample of `--ddim-steps` denoiser calls at `--eta` (default: the scale's config.sampling),
+   and reads its optimised HLO (`compiled.as_text()`).
 2. Counts every matrix product in it (`dot`, also inside fusions and loop bodies), multiplying
    by the known trip counts of the enclosing while loops (`matmul_records`). Convolution ops
    (the faithful `conv_impl="xla"` path) are counted too, but not timed.
@@ -224,15 +225,18 @@ def _program(a):
   import jax
   from experiments.benchmarks import programs
   if a.case == "ddim":
-    setup, _, impl = programs.build(a.scale, a.batch)
-    compile_s, sample, compiled = programs.ddim_program(setup, a.ddim_steps, return_compiled=True, batch=a.batch)
+    setup, config, impl = programs.build(a.scale, a.batch)
+    if a.eta is None:  # the scale's own sampler (config.sampling: the tiny recipe's eta 1, the paper's 0)
+      a.eta = float(config.sampling.eta)
+    compile_s, sample, compiled = programs.ddim_program(setup, a.ddim_steps, return_compiled=True, batch=a.batch,
+                                                        eta=a.eta)
 
     def run():
       t0 = time.perf_counter()
       sample()
       return time.perf_counter() - t0
 
-    return f"DDIM sample of {a.ddim_steps} denoiser calls, batch {a.batch}", compile_s, compiled, run, a.ddim_steps, impl
+    return f"DDIM sample of {a.ddim_steps} denoiser calls at eta {a.eta:g}, batch {a.batch}", compile_s, compiled, run, a.ddim_steps, impl
   setup, config, impl = programs.build(a.scale, a.batch)
   state, batch, compiled, compile_s = programs.step_program(setup, config, impl, a.batch)
   holder = {"state": state}
@@ -270,6 +274,8 @@ def main(argv=None) -> int:
                  help="training batch, or the DDIM case's (window, sample) pairs per call (default: paper_w16 2 "
                       "and 1; tiny 4, the recipe's batch, and 32, evaluate's --chunk)")
   p.add_argument("--ddim-steps", type=int, default=5, help="denoiser calls of the DDIM sample")
+  p.add_argument("--eta", type=float, default=None,
+                 help="the DDIM sample's eta (default: the scale's config.sampling, tiny 1, paper_w16 0)")
   p.add_argument("--steps", type=int, default=3, help="timed runs (steps, or samples) after one warm-up")
   p.add_argument("--repeats", type=int, default=3, help="stand-alone runs per product shape (best taken)")
   p.add_argument("--top", type=int, default=12, help="product shapes listed")
@@ -279,6 +285,8 @@ def main(argv=None) -> int:
   a = p.parse_args(argv)
   if a.batch is None:
     a.batch = _DEFAULT_BATCH[(a.case, a.scale)]
+  if a.eta is not None and a.eta < 0:
+    p.error(f"--eta: expected >= 0, got {a.eta}")
   if a.split_runs < 0:
     p.error(f"--split-runs: expected >= 0, got {a.split_runs}")
   for name in ("batch", "ddim_steps", "steps", "repeats"):
@@ -304,7 +312,7 @@ def main(argv=None) -> int:
          "matmul_gflop": dot_gflop, "conv_gflop_untimed": conv_gflop, "gemm_floor_s": floor_s,
          "loops_without_trip_count": unknown, "products": rows}
   if a.case == "ddim":
-    out.update(ddim_steps=a.ddim_steps, per_call_s=median_s / per, floor_per_call_s=floor_s / per,
+    out.update(ddim_steps=a.ddim_steps, eta=a.eta, per_call_s=median_s / per, floor_per_call_s=floor_s / per,
                matmul_gflop_per_call=dot_gflop / per)
   print(f"# {a.scale} {label}, {jax.default_backend()} ({cpu}): compile {compile_s:.1f} s")
   print(f"median {median_s:.2f} s ({', '.join(f'{t:.2f}' for t in times)}); matrix products "

@@ -67,12 +67,12 @@ def step_program(setup, config, impl, batch: int):
   return state, b, compiled, time.perf_counter() - t0
 
 
-def ddim_program(setup, ddim_steps: int, return_compiled: bool = False, batch: int = 1):
-  """(compile seconds, run): one DDIM sample of `ddim_steps` denoiser calls with `setup`'s model
-  (initial parameters, empty conditions), decoded to joints, jitted as one scan: the sampler's
-  own path (`generate.sample_joints`, what `Generator.sample` runs per chunk of `batch`
-  (window, sample) pairs); run() samples and blocks. return_compiled: also the compiled
-  program, (compile seconds, run, compiled)."""
+def ddim_program(setup, ddim_steps: int, return_compiled: bool = False, batch: int = 1, eta: float = 0.0):
+  """(compile seconds, run): one DDIM sample of `ddim_steps` denoiser calls at `eta` with `setup`'s
+  model (initial parameters, empty conditions), decoded to joints, jitted as one scan: the
+  sampler's own path (`generate.sample_joints`, what `Generator.sample` runs per chunk of `batch`
+  (window, sample) pairs; eta > 0 draws a noise volume every step); run() samples and blocks.
+  return_compiled: also the compiled program, (compile seconds, run, compiled)."""
   import jax
   import jax.numpy as jnp
   from uniinter_jax.generate import sample_joints
@@ -84,7 +84,7 @@ def ddim_program(setup, ddim_steps: int, return_compiled: bool = False, batch: i
   text = jnp.zeros((batch, cfg.text_dim), jnp.float32)
 
   def sample(variables, uiv, text, key):
-    return sample_joints(setup, Denoiser(cfg), variables, uiv, text, key, num_steps=ddim_steps)
+    return sample_joints(setup, Denoiser(cfg), variables, uiv, text, key, num_steps=ddim_steps, eta=float(eta))
 
   t0 = time.perf_counter()
   compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()
