@@ -110,7 +110,8 @@ def official(task: str) -> ml_collections.ConfigDict:
   c.data.source = "auto"  # auto | synthetic | official | motion
   c.data.tasks = TASK_MIX[task]
   c.data.include_compound = False  # synthetic only
-  c.data.mixing = "official"  # official: the datasets' repeats | task: 1:1:1 by task
+  c.data.mixing = "official"  # official: the datasets' repeats | task: by task, 1:1:1 unless task_weights
+  c.data.task_weights = ""  # mixing=task: "task=weight,..." (e.g. "hhi=2"); a task not named weighs 1
   c.data.synthetic_sequences = 64
   c.data.synthetic_frames = 60
   c.data.synthetic_seed = 0

@@ -1,5 +1,6 @@
 """The training data of a config: synthetic benchmark or the official datasets, mixed
-1:1:1 by task (or with the official dataset repeats), as a resumable `Loader`."""
+by task (1:1:1 unless data.task_weights) or with the official dataset repeats, as a
+resumable `Loader`."""
 from __future__ import annotations
 
 import os
@@ -141,13 +142,47 @@ def text_encoder(config) -> TextEncoder:
                      weights_path=str(config.data.get("text_weights", "")) or None)
 
 
+MIXINGS = ("official", "task")
+
+
+def task_mixing(config, tasks) -> mixing.MixingConfig:
+  """The config's `MixingConfig` over `tasks` (the tasks of its datasets).
+
+  `data.mixing="official"`: the official per-dataset repeats. `"task"`: tasks in the ratio
+  `data.task_weights`, a comma-separated `task=weight` list (e.g. "hhi=2"); a task it does
+  not name weighs 1, so "" is 1:1:1."""
+  mode = str(config.data.mixing)
+  if mode not in MIXINGS:
+    raise ValueError(f"data.mixing: expected one of {MIXINGS}, got {mode!r}")
+  spec = str(config.data.get("task_weights", "") or "").strip()
+  if mode == "official":
+    if spec:
+      raise ValueError(f"data.task_weights: weighs tasks, which data.mixing='official' does not draw by "
+                       f"(it repeats datasets); got {spec!r}: set data.mixing='task' or leave it empty")
+    return mixing.MixingConfig.official()
+  weights = {t: 1.0 for t in tasks}
+  for item in filter(None, (x.strip() for x in spec.split(","))):
+    name, sep, value = item.partition("=")
+    name = name.strip()
+    if not sep or name not in weights:
+      raise ValueError(f"data.task_weights: expected comma-separated task=weight items with a task of the run's "
+                       f"data {list(tasks)}, got {item!r} in {spec!r}")
+    try:
+      w = float(value)
+    except ValueError:
+      w = float("nan")
+    if not (w > 0 and w < float("inf")):
+      raise ValueError(f"data.task_weights: expected a finite weight > 0 for {name!r}, got {value.strip()!r}")
+    weights[name] = w
+  return mixing.MixingConfig("task", tuple(weights.items()))
+
+
 def make_loader(config, *, batch_size: int, process_index: int = 0, process_count: int = 1,
                 split: str = "train") -> tuple[loader_lib.Loader, str]:
   """(Loader over the config's tasks, a one-line description of the data)."""
   source, root = resolve_source(config)
   ds = datasets(config, source, root, split)
-  weights = tuple((t, 1.0) for t in sorted({d.task for d in ds}))
-  mix = mixing.MixingConfig.official() if config.data.mixing == "official" else mixing.MixingConfig("task", weights)
+  mix = task_mixing(config, sorted({d.task for d in ds}))
   text = TextFeatureCache(text_encoder(config), config.data.text_cache or None)
   loader = loader_lib.Loader(ds, mix, pipeline_config(config, source), batch_size, int(config.seed),
                              train=(split == "train"), text=text, process_index=process_index,
@@ -162,4 +197,6 @@ def make_loader(config, *, batch_size: int, process_index: int = 0, process_coun
     desc = f"data: official datasets from {root}: " + ", ".join(f"{d.dataset}({len(d)})" for d in ds)
     if any(d.task == "hhi" for d in ds):
       desc += "; other humans' bodies: the datasets' SMPL-X vertices"
+  if mix.mode == "task" and len({w for _, w in mix.weights}) > 1:
+    desc += "; tasks drawn " + " : ".join(f"{t} {w:g}" for t, w in mix.weights)
   return loader, desc
