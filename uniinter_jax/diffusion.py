@@ -148,6 +148,19 @@ def q_sample(schedule: Schedule, x0: jax.Array, t: jax.Array, noise: jax.Array) 
   return jnp.sqrt(abar) * x0 + jnp.sqrt(1.0 - abar) * noise
 
 
+@jax.jit
+def q_sample_from_key(schedule: Schedule, x0: jax.Array, t: jax.Array, key: jax.Array) -> jax.Array:
+  """`q_sample(schedule, x0, t, jax.random.normal(key, x0.shape))` as one jitted program
+  (compiled once per shape): the probes' x_t, drawn and noised without a dispatch per op.
+
+  Args:
+    x0: f32[B, ...]; t: int[B] steps in [0, N); key: PRNG key.
+  Returns:
+    f32[B, ...], the eager expression's values to float rounding.
+  """
+  return q_sample(schedule, x0, t, jax.random.normal(key, x0.shape, x0.dtype))
+
+
 def predict_noise(schedule: Schedule, x_t: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:
   """The noise implied by an x0 prediction: (x_t - sqrt(abar_t) x0_hat) / sqrt(1 - abar_t)."""
   _check_t(t, x_t, "predict_noise")

@@ -124,6 +124,7 @@ class Generator:
     self.model = Denoiser(self.setup.model)
     self._samplers = {}
     self._chunk_sizes = {}
+    self._predict = None
 
   # ------------------------------------------------------------------ construction
   @classmethod
@@ -170,6 +171,55 @@ class Generator:
     batch = pipeline.collate(items)
     batch["text_features"] = self.text.get(batch["text"])
     return batch
+
+  # ------------------------------------------------------------------ one denoiser call
+  def to_diffusion(self, joints: jax.Array) -> jax.Array:
+    """The diffusion-space x0 of grid-frame joints f32[B, T, K, 3] under the run's settings:
+    heatmaps f32[B, T, K, X, Y, Z] (sigma, eps, target scale), or the normalised voxel
+    coordinates f32[B, T, K, 3] of a regression run."""
+    s = self.setup
+    if s.model.representation == "heatmap":
+      hm = heatmap.gaussian_heatmap(joints, self.grid, s.sigma, eps=s.heatmap_eps)
+      return diffusion.heatmap_to_diffusion(hm, s.target_scale)
+    return diffusion.normalize_voxel_coords(self.grid.world_to_voxel(joints), self.grid.shape)
+
+  def from_diffusion(self, x0: jax.Array) -> jax.Array:
+    """Grid-frame joints f32[B, T, K, 3] decoded from a diffusion-space x0 (`to_diffusion`'s
+    inverse: the heatmaps' soft-argmax, or the voxel coordinates)."""
+    s = self.setup
+    if s.model.representation == "heatmap":
+      return heatmap.decode(diffusion.diffusion_to_heatmap(x0, s.target_scale), self.grid)
+    return self.grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0, self.grid.shape))
+
+  def predict(self, batch: dict, x_t: jax.Array, t: jax.Array) -> jax.Array:
+    """The denoiser's x0 prediction of x_t at step t, decoded: grid-frame joints
+    f32[B, T, K, 3], at the conditions of `batch` (from `prepare`, B windows), without guidance.
+
+    Args:
+      x_t: f32[B, ...] in diffusion space (`to_diffusion`'s shape); t: int[B] in [0, N).
+    One jitted program for the Generator, compiled once per shape: the conditions are its
+    arguments, so every batch of that shape (any task, any step t) reuses it."""
+    if "text_features" not in batch:
+      raise ValueError("batch: missing 'text_features'; build it with Generator.prepare")
+    b = int(batch["joints"].shape[0])
+    m = self.setup.model
+    want = (b, m.num_frames, m.num_joints) + (tuple(m.grid_shape) if m.representation == "heatmap" else (3,))
+    if tuple(x_t.shape) != want:
+      raise ValueError(f"x_t: expected shape {want} for a batch of {b}, got {tuple(x_t.shape)}")
+    if tuple(jnp.shape(t)) != (b,):
+      raise ValueError(f"t: expected shape ({b},), got {tuple(jnp.shape(t))}")
+    if self._predict is None:
+      setup, model, grid = self.setup, self.model, self.grid
+
+      def run(variables, arrays, text, x_t, t):
+        uiv = pipeline.model_inputs(grid, arrays)["uiv"]
+        fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale)
+        return self.from_diffusion(fn(x_t, t, jnp.ones((x_t.shape[0],), bool)))
+
+      self._predict = jax.jit(run)
+    arrays = {k: jnp.asarray(v) for k, v in batch.items() if k in pipeline.ARRAY_KEYS}
+    return self._predict(self.variables, arrays, jnp.asarray(batch["text_features"], jnp.float32), x_t,
+                         jnp.asarray(t, jnp.int32))
 
   # ------------------------------------------------------------------ sampling
   def _sampler(self, num_steps: int, eta: float, guidance_weight, spacing: str = "uniform"):

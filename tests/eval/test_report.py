@@ -6,6 +6,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -99,6 +100,49 @@ def test_sampler_path_is_the_channel_first_scan_and_decode(runs, noise_rng):
   other = sample_joints(dataclasses.replace(setup, noise_rng="rbg" if noise_rng == "hash" else "hash"), g.model,
                         g.variables, uiv, text, key, num_steps=3, eta=1.0)
   assert not np.allclose(other, got, atol=1e-3)  # the setting picks the stream
+
+
+@pytest.mark.parametrize("which", ["heat", "reg"])
+def test_predict_is_the_denoiser_call_decoded_and_compiles_once_per_shape(runs, which):
+  """`Generator.predict` gives the decoded x0 of the one-shot Denoiser call at the batch's
+  conditions, and batches of one shape (other tasks' conditions, other t) reuse its program."""
+  from uniinter_jax import diffusion
+  from uniinter_jax.models import make_denoise_fn
+  heat, reg, _ = runs
+  g = Generator.from_workdir(heat if which == "heat" else reg)
+  hoi = g.prepare(report.task_samples(g.config, "hoi", "test", 2))
+  hsi = g.prepare(report.task_samples(g.config, "hsi", "test", 2))
+  x0 = g.to_diffusion(jnp.asarray(hoi["joints"], jnp.float32))
+  # a round trip of joints whose blobs lie inside the grid (3 sigma from its faces)
+  lo, hi = 3 * g.setup.sigma, np.array(g.grid.shape) - 1 - 3 * g.setup.sigma
+  vox = np.random.default_rng(0).uniform(lo, hi, size=(2, T, 22, 3)).astype(np.float32)
+  back = g.grid.world_to_voxel(g.from_diffusion(g.to_diffusion(g.grid.voxel_to_world(jnp.asarray(vox)))))
+  assert np.abs(np.asarray(back) - vox).max() < (0.05 if which == "heat" else 1e-4)
+  t = jnp.array([3, 40], jnp.int32)
+  x_t = diffusion.q_sample_from_key(g.setup.schedule, x0, t, jax.random.key(1))
+  noise = jax.random.normal(jax.random.key(1), x0.shape)
+  np.testing.assert_allclose(x_t, diffusion.q_sample(g.setup.schedule, x0, t, noise), rtol=1e-5, atol=1e-6)
+  got = g.predict(hoi, x_t, t)
+  uiv = pipeline.model_inputs(g.grid, {k: jnp.asarray(v) for k, v in hoi.items() if k in pipeline.ARRAY_KEYS})["uiv"]
+  fn = make_denoise_fn(g.model, g.variables, uiv, jnp.asarray(hoi["text_features"]), target_scale=g.setup.target_scale)
+  want = g.from_diffusion(fn(x_t, t, jnp.ones((2,), bool)))
+  assert got.shape == (2, T, 22, 3)
+  np.testing.assert_allclose(got, want, atol=1e-4)
+  compiles = []
+
+  def listen(event, secs, **kw):
+    if event == "/jax/core/compile/backend_compile_duration":
+      compiles.append(event)
+  jax.monitoring.register_event_duration_secs_listener(listen)
+  try:
+    other = g.predict(hsi, x_t, jnp.array([7, 7], jnp.int32))
+  finally:
+    jax.monitoring.unregister_event_duration_listener(listen)
+  assert compiles == [] and not np.allclose(other, got, atol=1e-3)  # new conditions, the same program
+  with pytest.raises(ValueError, match=r"x_t: expected shape \(2, 8, 22, .*\) for a batch of 2, got \(1, "):
+    g.predict(hoi, x_t[:1], t)
+  with pytest.raises(ValueError, match=r"t: expected shape \(2,\), got \(1,\)"):
+    g.predict(hoi, x_t, t[:1])
 
 
 def test_chunks_are_balanced_and_reuse_a_compiled_size(runs):

@@ -17,43 +17,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uniinter_jax import diffusion, heatmap
+from uniinter_jax import diffusion
 from uniinter_jax.data import pipeline
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
-from uniinter_jax.models import make_denoise_fn
 from uniinter_jax.run import data as train_data
-
-
-def _x0(gen, joints: jax.Array) -> jax.Array:
-  """Diffusion-space x0 of grid-frame joints f32[B, T, K, 3] under the run's settings."""
-  s = gen.setup
-  if s.model.representation == "heatmap":
-    return diffusion.heatmap_to_diffusion(heatmap.gaussian_heatmap(joints, gen.grid, s.sigma, eps=s.heatmap_eps),
-                                          s.target_scale)
-  return diffusion.normalize_voxel_coords(gen.grid.world_to_voxel(joints), gen.grid.shape)
-
-
-def _decode(gen, x0_hat: jax.Array) -> jax.Array:
-  s = gen.setup
-  if s.model.representation == "heatmap":
-    return heatmap.decode(diffusion.diffusion_to_heatmap(x0_hat, s.target_scale), gen.grid)
-  return gen.grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0_hat, gen.grid.shape))
 
 
 def predictor(gen, batch: dict):
   """predict_joints(x_t f32[B, ...], t int32[B]) -> grid-frame joints f32[B, T, K, 3] at the
-  batch's conditions (jitted; no guidance)."""
-  arrays = {k: jnp.asarray(v) for k, v in batch.items() if k in pipeline.ARRAY_KEYS}
-  text = jnp.asarray(batch["text_features"], jnp.float32)
-
-  @jax.jit
-  def run(variables, x_t, t):
-    uiv = pipeline.model_inputs(gen.grid, arrays)["uiv"]
-    fn = make_denoise_fn(gen.model, variables, uiv, text, target_scale=gen.setup.target_scale)
-    return _decode(gen, fn(x_t, t, jnp.ones((x_t.shape[0],), bool)))
-
-  return lambda x_t, t: run(gen.variables, x_t, t)
+  batch's conditions (`Generator.predict`: jitted, one program per Generator; no guidance)."""
+  return lambda x_t, t: gen.predict(batch, x_t, t)
 
 
 def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
@@ -68,11 +42,11 @@ def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
   predict = predictor(gen, batch)
   joints = jnp.asarray(batch["joints"], jnp.float32)
   mask = np.asarray(gen.grid.contains(joints))
-  x0 = _x0(gen, joints)
+  x0 = gen.to_diffusion(joints)
   out = {}
   for i, t in enumerate(ts):
     tb = jnp.full((joints.shape[0],), int(t), jnp.int32)
-    x_t = diffusion.q_sample(gen.setup.schedule, x0, tb, jax.random.normal(jax.random.fold_in(key, i), x0.shape))
+    x_t = diffusion.q_sample_from_key(gen.setup.schedule, x0, tb, jax.random.fold_in(key, i))
     pred = predict(x_t, tb)
     dv = np.linalg.norm(np.asarray(gen.grid.world_to_voxel(pred) - gen.grid.world_to_voxel(joints)), axis=-1)
     dm = np.linalg.norm(np.asarray(pred - joints), axis=-1)
@@ -85,7 +59,7 @@ def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
 def sensitivity(gen, batch: dict, ts: Sequence[int], key: jax.Array, num_pairs: int = 2) -> dict:
   """{t: `probes.noise_sensitivity` in cm} at the batch's conditions and ground truth."""
   predict = predictor(gen, batch)
-  x0 = _x0(gen, jnp.asarray(batch["joints"], jnp.float32))
+  x0 = gen.to_diffusion(jnp.asarray(batch["joints"], jnp.float32))
   return {int(t): float(probes.noise_sensitivity(predict, x0, int(t), jax.random.fold_in(key, i),
                                                  gen.setup.schedule, num_pairs)) * 100.0
           for i, t in enumerate(ts)}
@@ -183,11 +157,11 @@ def sliding_sources(gen, batch: dict, *, ts: Sequence[int], samplers: Sequence[t
 
   out = {"data": {"foot_sliding": float(np.mean([metrics.foot_sliding(w) for w in world_gt])), "accel_ratio": 1.0}}
   predict = predictor(gen, batch)
-  x0 = _x0(gen, joints)
+  x0 = gen.to_diffusion(joints)
   out["teacher_forced"] = {}
   for i, t in enumerate(ts):
     tb = jnp.full((joints.shape[0],), int(t), jnp.int32)
-    x_t = diffusion.q_sample(gen.setup.schedule, x0, tb, jax.random.normal(jax.random.fold_in(key, i), x0.shape))
+    x_t = diffusion.q_sample_from_key(gen.setup.schedule, x0, tb, jax.random.fold_in(key, i))
     out["teacher_forced"][int(t)] = measures(np.asarray(predict(x_t, tb))[:, None])
   out["samplers"] = []
   for j, (steps, eta) in enumerate(samplers):

@@ -145,8 +145,8 @@ def noise_sensitivity(predict_joints: Callable[[jax.Array, jax.Array], jax.Array
   total = 0.0
   for i in range(int(num_pairs)):
     k1, k2 = jax.random.split(jax.random.fold_in(key, i))
-    ja = predict_joints(diffusion.q_sample(schedule, x0, tb, jax.random.normal(k1, x0.shape)), tb)
-    jb = predict_joints(diffusion.q_sample(schedule, x0, tb, jax.random.normal(k2, x0.shape)), tb)
+    ja = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, k1), tb)
+    jb = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, k2), tb)
     total = total + jnp.mean(jnp.linalg.norm(ja - jb, axis=-1))
   return total / int(num_pairs)
 
@@ -159,7 +159,7 @@ def reconstruction_error(predict_joints: Callable[[jax.Array, jax.Array], jax.Ar
   from uniinter_jax import diffusion  # noqa: PLC0415
   b = x0.shape[0]
   tb = jnp.full((b,), int(t), jnp.int32)
-  pred = predict_joints(diffusion.q_sample(schedule, x0, tb, jax.random.normal(key, x0.shape)), tb)
+  pred = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, key), tb)
   return jnp.linalg.norm(pred - joints, axis=-1)
 
 
