@@ -115,10 +115,11 @@ def test_floor_flags_are_checked():
   for flag, message in (("--steps=0", "--steps: expected >= 1, got 0"),
                         ("--ddim-steps=0", "--ddim-steps: expected >= 1, got 0"),
                         ("--split-runs=-1", "--split-runs: expected >= 0, got -1"),
-                        ("--eta=-0.5", "--eta: expected >= 0, got -0.5")):
+                        ("--eta=-0.5", "--eta: expected >= 0, got -0.5"),
+                        ("--eta=1", "--eta: sets the DDIM sample's eta, which --case=step does not draw")):
     proc = subprocess.run([sys.executable, "-m", "experiments.benchmark", "floor", flag], capture_output=True,
                           text=True, timeout=120)
-    assert proc.returncode == 2 and message in proc.stderr
+    assert proc.returncode == 2 and message in proc.stderr, (flag, proc.stderr)
 
 
 def test_cpu_model_reads_the_first_processor(tmp_path):

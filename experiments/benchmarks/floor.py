@@ -287,6 +287,8 @@ def main(argv=None) -> int:
     a.batch = _DEFAULT_BATCH[(a.case, a.scale)]
   if a.eta is not None and a.eta < 0:
     p.error(f"--eta: expected >= 0, got {a.eta}")
+  if a.eta is not None and a.case != "ddim":
+    p.error(f"--eta: sets the DDIM sample's eta, which --case={a.case} does not draw; use --case=ddim")
   if a.split_runs < 0:
     p.error(f"--split-runs: expected >= 0, got {a.split_runs}")
   for name in ("batch", "ddim_steps", "steps", "repeats"):
