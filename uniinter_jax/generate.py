@@ -7,6 +7,7 @@ schedule, pipeline settings and text encoder from the config saved with it. Then
   batch  = gen.prepare(samples)              # test-mode preparation (no augmentation)
   joints = gen.sample(batch, key, num_samples=4, num_steps=100)   # f32[B, S, T, 22, 3], grid frame
   world  = gen.to_world(joints, batch)       # back in each sample's own world frame
+  pred   = gen.predict(batch, x_t, t)        # one denoiser call's x0, decoded (teacher forcing)
 
 Grid frame: metres, y up, relative to the subject's first-frame pelvis (the grid
 origin, `batch['origin']`), after the sample's yaw (0 at test). `to_world` undoes both.
