@@ -465,16 +465,16 @@ def markdown(table: dict) -> str:
   lines = ["# Ablations", ""]
   for st in table["settings"]:
     seeds = []
-    for i, si in enumerate(st["seeds"]):
+    for si in st["seeds"]:
       runs = si["runs"]
       if len(runs) == 1:
         text = _describe_run(runs[0])
       else:
         text = "; ".join(f"{'+'.join(x['tasks']) or 'no task'} from {_describe_run(x)}" for x in runs)
-      seeds.append(text if len(st["seeds"]) == 1 else f"seed {i + 1}: {text}")
-    mark = ""
+      seeds.append(text)
+    mark = "" if len(seeds) == 1 else f", {len(seeds)} seeds"
     if st["resumed"]:
-      mark = " (resumed" + (", marked by --resumed" if "--resumed" in st["resumed_by"] else "") + ")"
+      mark += " (resumed" + (", marked by --resumed" if "--resumed" in st["resumed_by"] else "") + ")"
     lines.append(f"- `{st['label']}`{mark}: " + "; ".join(seeds))
   g = "none" if s.get("guidance") is None else s.get("guidance")
   seqs = "every sequence" if s.get("num_sequences") == 0 else f"{s.get('num_sequences')} sequences"

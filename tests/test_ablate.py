@@ -143,6 +143,9 @@ def test_seeds_show_their_mean_and_each_value(tmp_path, capsys):
   assert table_row(md, "HOI, OMOMO", "regression")[0] == "7.60 (7.50 / 7.70)"
   assert table_row(md, "HSI", "unified")[0] == "22.00 (20.00 / 24.00)"
   assert table_row(md, "HSI", "regression")[0] == "10.00 (9.00 / 11.00)"
+  # the header names the seed count and each run with its own training seed
+  head = next(line for line in md.splitlines() if line.startswith("- `unified`"))
+  assert head.startswith("- `unified`, 2 seeds: ") and "training seed 0" in head and "training seed 1" in head
 
 
 def test_reference_rows_come_from_the_first_run_with_the_task(tmp_path, capsys):
