@@ -68,7 +68,7 @@ def test_sample_evaluate_benchmark_errors(workdir, tmp_path):
 
 @pytest.mark.parametrize("args", [["experiments.train"], ["experiments.sample"], ["experiments.evaluate"],
                                   ["experiments.benchmark"], ["experiments.benchmark", "step"],
-                                  ["experiments.probe"]])
+                                  ["experiments.probe"], ["experiments.hsi_reference"]])
 def test_help_shows_examples(args):
   out = run(*args, "--help")
   assert out.returncode == 0 and out.stderr == "", out.stderr

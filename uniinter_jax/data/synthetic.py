@@ -188,6 +188,20 @@ class SyntheticDataset:
       return None
     return np.random.SeedSequence(head + [g, 3]), int(coin.permutation(n)[int(i) % n])
 
+  def hsi_episode(self, i: int) -> HsiEpisode:
+    """The walk of HSI sample i (`hsi_episode`): its joints, path, furniture, goal and the
+    walker's hidden draws. Not for a probe condition (`probe_mode(i)` is not None)."""
+    if self.task != "hsi":
+      raise ValueError(f"hsi_episode: the dataset's task is {self.task!r}, expected 'hsi'")
+    i = int(i)
+    if not 0 <= i < len(self):
+      raise IndexError(f"index {i} out of range for {len(self)} samples")
+    if self._probe(i) is not None:
+      raise ValueError(f"hsi_episode: sample {i} of the {self.split} split is a probe condition, not a walk "
+                       f"of the HSI generator")
+    ss = np.random.SeedSequence([int(self.config.seed), SPLITS[self.split], _TASK_IDS[self.task], i])
+    return hsi_episode(np.random.default_rng(ss), self.config)
+
   def probe_mode(self, i: int) -> int | None:
     """The mode index of sample i when it is a probe condition, else None."""
     probe = self._probe(int(i))
@@ -620,7 +634,31 @@ def _detour_path(start, goal, boxes, margin=0.35):
   return None if best is None else best[1]
 
 
-def _gen_hsi(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
+@dataclasses.dataclass(frozen=True)
+class HsiEpisode:
+  """The walk of one HSI sequence (`hsi_episode`), before its scene's points are drawn.
+
+  joints: f64[T, 22, 3] the subject's joints, world metres (the sample's, in float64).
+  root_xz: f64[T, 2] the pelvis's floor path; yaw: f64[T] its heading (radians; the subject
+    faces (sin yaw, cos yaw) in the (x, z) floor plane).
+  boxes: the furniture, each with centre (cx, cz), half sizes (hx, hz), height h and name.
+  goal: f64[2] the floor goal (x, z). detour: whether the path bends around a box (the
+    caption then says "walks around"). speed (m/s) and scale (bone scale): the walker's own
+    draws, which no part of the condition shows.
+  """
+  joints: np.ndarray
+  root_xz: np.ndarray
+  yaw: np.ndarray
+  boxes: tuple
+  goal: np.ndarray
+  detour: bool
+  speed: float
+  scale: float
+
+
+def hsi_episode(rng: np.random.Generator, cfg: SyntheticConfig) -> HsiEpisode:
+  """The walk of an HSI sample: the draws of `SyntheticDataset(cfg, split, "hsi")[i]` up to
+  its scene's points, from the same stream (so `ds.hsi_episode(i)` is sample i's walk)."""
   T = cfg.num_frames
   scale, speed = _subject_scale_speed(rng)
   start, yaw0 = _subject_start(rng)
@@ -659,13 +697,19 @@ def _gen_hsi(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
   plan = mo.Plan.standing(T, start, yaw0)
   mo.walk(plan, [np.asarray(p) for p in path], 0, speed)
   joints = mo.forward_kinematics(plan, scale)
-  scene = _scene_points(boxes, cfg.scene_points, rng)
-  if len(path) > 2:
-    text = f"a person walks around the {boxes[0].name} to a spot beyond it and stops"
+  return HsiEpisode(joints=joints, root_xz=plan.root_xz.copy(), yaw=plan.yaw.copy(), boxes=tuple(boxes),
+                    goal=np.asarray(goal, np.float64), detour=len(path) > 2, speed=speed, scale=scale)
+
+
+def _gen_hsi(rng: np.random.Generator, cfg: SyntheticConfig) -> Sample:
+  ep = hsi_episode(rng, cfg)
+  scene = _scene_points(list(ep.boxes), cfg.scene_points, rng)
+  if ep.detour:
+    text = f"a person walks around the {ep.boxes[0].name} to a spot beyond it and stops"
   else:
-    text = f"a person walks past the {boxes[0].name} to a spot on the floor and stops"
-  goal3 = np.array([goal[0], 0.0, goal[1]], np.float32)
-  return Sample(joints=joints.astype(np.float32), text=text, task="hsi", dataset="synthetic", name="",
+    text = f"a person walks past the {ep.boxes[0].name} to a spot on the floor and stops"
+  goal3 = np.array([ep.goal[0], 0.0, ep.goal[1]], np.float32)
+  return Sample(joints=ep.joints.astype(np.float32), text=text, task="hsi", dataset="synthetic", name="",
                 scenes=(Entity(scene, name="scene"),), goal=goal3)
 
 
