@@ -78,7 +78,7 @@ def reference(workdir: str, num_walks: int, radius: float, k: int, num_sequences
   if probes:
     raise ValueError(f"num_sequences: test sequences {probes} are probe conditions, whose distribution is their "
                      f"two modes, not the generator's walks; use num_sequences <= {probes[0]}")
-  samples = report.task_samples(config, "hsi", "test", n)
+  samples = [ds[i] for i in range(n)]  # task_samples's first n: evaluate's sequences
   episodes = [ds.hsi_episode(i) for i in range(n)]
   batch = report.windows(gen, samples, "sliding")
   T = gen.num_frames
