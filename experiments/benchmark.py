@@ -11,6 +11,8 @@ Suites (each prints ratios against a reference measured in the same run):
   floor  the training step (or, --case=ddim, a DDIM sample) against its matrix-product floor:
          every product of the compiled program (loop trip counts included) timed alone on
          this machine, program / floor.
+  sampler  the sampler's denoiser output (the voxel distributions) against its reference (the
+         logits, then their softmax), alternating in one process.
   official  ours against the official PyTorch code (--src=DIR, the user's checkout) in one
          invocation, alternating fresh processes: paper_w16 step and DDIM call.
 
@@ -25,13 +27,14 @@ Examples:
   python -m experiments.benchmark gpu --scale=tiny --steps=2 --ddim-steps=5
   python -m experiments.benchmark floor --scale=paper_w16 --batch=2
   python -m experiments.benchmark floor --case=ddim --ddim-steps=5
+  python -m experiments.benchmark sampler --scale=tiny --batch=32
 """
 from __future__ import annotations
 
 import importlib
 import sys
 
-SUITES = ("ops", "model", "train", "data", "step", "gpu", "floor", "official")
+SUITES = ("ops", "model", "train", "data", "step", "gpu", "floor", "sampler", "official")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -117,11 +117,12 @@ def test_denoiser_matmul_conv_and_channels_last():
                              channels_last=True)
   assert out.shape == (b,) + shape + (cfg.motion_channels,)
   np.testing.assert_allclose(unfold_motion(out, cfg.num_frames, cfg.num_joints), ref, atol=2e-4 * float(jnp.max(jnp.abs(ref))))
-  with pytest.raises(ValueError, match="channels_last=True needs return_logits=True"):
-    Denoiser(cfg).apply(variables, fold_motion(x_t), t, uiv, text, train=False, channels_last=True)
+  # without return_logits, the folded layout holds each channel's distribution over the voxels
+  probs = Denoiser(fast).apply(variables, fold_motion(x_t), t, uiv, text, train=False, channels_last=True)
+  np.testing.assert_allclose(probs, jax.nn.softmax(out, axis=(1, 2, 3)), rtol=1e-4, atol=1e-7)
   with pytest.raises(ValueError, match="x_t must have shape"):
     Denoiser(cfg).apply(variables, x_t, t, uiv, text, train=False, return_logits=True, channels_last=True)
-  with pytest.raises(ValueError, match="channels_last=True needs return_logits=True"):
+  with pytest.raises(ValueError, match="x_t must have shape"):
     Denoiser(cfg).apply(variables, x_t, t, uiv, text, train=False, channels_last=True)
 
 

@@ -13,7 +13,7 @@ from uniinter_jax import Grid, diffusion, heatmap
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import Denoiser, ModelConfig, init_params
-from uniinter_jax.models.skip import JointwiseSkip, blend, separable_filter
+from uniinter_jax.models.skip import JointwiseSkip, blend, mixture_probabilities, separable_filter
 from uniinter_jax.models.unet import fold_motion
 
 
@@ -154,6 +154,50 @@ def test_mixture_blend_gradients(x64):
   gate = jnp.full((1, 1, 1, 1, 1), 0.4)
   check_grads(lambda u, e: blend(u, e, gate, "mixture"), (u * 0.3, e), order=2, modes=("rev",),
               atol=1e-5, rtol=1e-5)
+
+
+def test_mixture_probabilities_are_the_softmax_of_the_mixture_blend():
+  u, e = (jnp.asarray(a, jnp.float32) for a in _two_blobs())
+  u = jnp.concatenate([u * 0.7 + 3.0, u], axis=-1)  # two channels, one of them shifted
+  e = jnp.concatenate([e, jnp.flip(e, axis=1)], axis=-1)
+  for g in ((0.0, 0.0), (0.3, 1.0), (0.5, 0.9), (1.0, 0.25)):
+    gate = jnp.asarray(g, jnp.float32).reshape(1, 1, 1, 1, 2)
+    want = jax.nn.softmax(blend(u, e, gate, "mixture"), axis=(1, 2, 3))
+    got = mixture_probabilities(u, e, gate)
+    # both sides normalise by f32 sums over 1,000 voxels (relative error <= 1,000 eps = 6e-5)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(jnp.sum(got, axis=(1, 2, 3)), 1.0, rtol=1e-4)  # f32 sum of 1,000 terms: <= 6e-5
+    # any shift of the evidence's exponent gives the same distribution (the skip passes the peak's)
+    top = jnp.max(e, axis=(1, 2, 3), keepdims=True)
+    np.testing.assert_allclose(mixture_probabilities(u, e, gate, top + 2.0), want, rtol=1e-4, atol=1e-9)
+  with pytest.raises(ValueError, match="probabilities=True needs unet_logits"):
+    JointwiseSkip(3, "mixture").init(jax.random.key(0), e, jnp.array([3]), probabilities=True)
+
+
+def test_mixture_probabilities_gradients(x64):
+  u, e = (jnp.asarray(a) for a in _two_blobs(6))
+  gate = jnp.full((1, 1, 1, 1, 1), 0.4)
+  check_grads(lambda u, e: mixture_probabilities(u, e, gate), (u * 0.3, e), order=2, modes=("rev",),
+              atol=1e-5, rtol=1e-5)
+
+
+def test_skip_probabilities_are_the_softmax_of_its_blend():
+  """JointwiseSkip(..., probabilities=True) against the softmax of its blended logits, both blends,
+  on a volume with channels below, inside and above the gate's band."""
+  x = jax.random.normal(jax.random.key(0), (2, 8, 8, 8, 6))
+  x = x.at[:, 3, 4, 2, 1].add(7.0).at[:, 2, 2, 5, 2].add(9.0).at[:, 5, 1, 3, 3].add(40.0)
+  u = 2.0 * jax.random.normal(jax.random.key(1), x.shape)
+  t = jnp.array([5, 400])
+  for mode in ("logits", "mixture"):
+    skip = JointwiseSkip(3, mode)
+    v = skip.init(jax.random.key(2), x, t)
+    v = jax.tree_util.tree_map(lambda a: a + 0.1 * jax.random.normal(jax.random.key(3), a.shape), v)
+    _, w = skip.apply(v, x, t)
+    gate = 1.0 - w
+    assert float(jnp.min(gate)) == 0.0 and float(jnp.max(gate)) == 1.0
+    assert bool(jnp.any((gate > 0.05) & (gate < 0.95)))
+    want = jax.nn.softmax(skip.apply(v, x, t, u), axis=(1, 2, 3))
+    np.testing.assert_allclose(skip.apply(v, x, t, u, probabilities=True), want, rtol=1e-4, atol=1e-9)
 
 
 def test_denoiser_blends_the_unet_and_the_skip_as_configured():

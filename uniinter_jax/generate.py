@@ -66,7 +66,7 @@ def _frames(joints, batch: dict):
 
 def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
                   key: jax.Array, *, num_steps: int, eta: float = 0.0, guidance_weight=None,
-                  spacing: str = "uniform") -> jax.Array:
+                  spacing: str = "uniform", softmax_of_logits: bool = False) -> jax.Array:
   """One DDIM sample per condition, decoded: the sampler `Generator.sample` runs per pair.
 
   Args:
@@ -75,6 +75,7 @@ def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text
     uiv: f32[B, T, X, Y, Z, 3]; text: f32[B, D_text] (encoded).
     key: PRNG key of the sample's noise (x_T and, for eta > 0, each step's).
     num_steps, eta, guidance_weight, spacing: as `diffusion.ddim_sample`.
+    softmax_of_logits: heatmaps: the reference denoiser output (`models.make_denoise_fn`).
   Returns:
     joints f32[B, T, K, 3], grid frame.
 
@@ -90,7 +91,8 @@ def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text
     x0 = diffusion.ddim_sample(fn, setup.schedule, (b, m.num_frames, m.num_joints, 3), key, num_steps=num_steps,
                                eta=eta, guidance_weight=guidance_weight, spacing=spacing)
     return grid.voxel_to_world(diffusion.denormalize_voxel_coords(x0, grid.shape))
-  fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True)
+  fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True,
+                       softmax_of_logits=softmax_of_logits)
   fold, _ = sample_layout(model)
   x0 = diffusion.ddim_sample(fn, setup.schedule, (b, m.num_frames, m.num_joints, *m.grid_shape), key,
                              num_steps=num_steps, eta=eta, guidance_weight=guidance_weight, spacing=spacing,
@@ -214,8 +216,16 @@ class Generator:
 
       def run(variables, arrays, text, x_t, t):
         uiv = pipeline.model_inputs(grid, arrays)["uiv"]
-        fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale)
-        return self.from_diffusion(fn(x_t, t, jnp.ones((x_t.shape[0],), bool)))
+        keep = jnp.ones((x_t.shape[0],), bool)
+        if m.representation != "heatmap":
+          fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale)
+          return self.from_diffusion(fn(x_t, t, keep))
+        # the sampler's layout: one fold of x_t, the distributions decoded where they are
+        fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True)
+        fold, _ = sample_layout(model)
+        x0 = fn(fold(x_t), t, keep)
+        joints = heatmap.decode_channels_last(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
+        return joints.reshape(x_t.shape[0], m.num_frames, m.num_joints, 3)
 
       self._predict = jax.jit(run)
     arrays = {k: jnp.asarray(v) for k, v in batch.items() if k in pipeline.ARRAY_KEYS}

@@ -67,24 +67,28 @@ def step_program(setup, config, impl, batch: int):
   return state, b, compiled, time.perf_counter() - t0
 
 
-def ddim_program(setup, ddim_steps: int, return_compiled: bool = False, batch: int = 1, eta: float = 0.0):
+def ddim_program(setup, ddim_steps: int, return_compiled: bool = False, batch: int = 1, eta: float = 0.0,
+                 softmax_of_logits: bool = False, variables=None):
   """(compile seconds, run): one DDIM sample of `ddim_steps` denoiser calls at `eta` with `setup`'s
   model (initial parameters, empty conditions), decoded to joints, jitted as one scan: the
   sampler's own path (`generate.sample_joints`, what `Generator.sample` runs per chunk of `batch`
   (window, sample) pairs; eta > 0 draws a noise volume every step); run() samples and blocks.
-  return_compiled: also the compiled program, (compile seconds, run, compiled)."""
+  return_compiled: also the compiled program, (compile seconds, run, compiled).
+  softmax_of_logits: the reference denoiser output (`models.make_denoise_fn`).
+  variables: the Denoiser's (e.g. a trained run's; default: the initial parameters)."""
   import jax
   import jax.numpy as jnp
   from uniinter_jax.generate import sample_joints
   from uniinter_jax.models import Denoiser, init_params
   cfg = setup.model
-  variables = init_params(cfg, jax.random.key(0))
+  variables = init_params(cfg, jax.random.key(0)) if variables is None else variables
   g = tuple(cfg.grid_shape)
   uiv = jnp.zeros((batch, cfg.num_frames) + g + (3,), jnp.float32)
   text = jnp.zeros((batch, cfg.text_dim), jnp.float32)
 
   def sample(variables, uiv, text, key):
-    return sample_joints(setup, Denoiser(cfg), variables, uiv, text, key, num_steps=ddim_steps, eta=float(eta))
+    return sample_joints(setup, Denoiser(cfg), variables, uiv, text, key, num_steps=ddim_steps, eta=float(eta),
+                         softmax_of_logits=softmax_of_logits)
 
   t0 = time.perf_counter()
   compiled = jax.jit(sample).lower(variables, uiv, text, jax.random.key(1)).compile()

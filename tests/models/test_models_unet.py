@@ -19,6 +19,7 @@ from models_helpers import MICRO, make_inputs
 from uniinter_jax.models import (Denoiser, ModelConfig, fold_motion, fold_uiv, get_preset,
                                  init_params, unfold_motion)
 from uniinter_jax.models.convert import module_map, variables_from_torch, variables_to_torch
+from uniinter_jax.models.skip import JointwiseSkip
 
 DATA = pathlib.Path(__file__).parent / "data"
 
@@ -241,9 +242,10 @@ def test_torch_conversion_round_trip_and_official_names(micro_variables):
 
 
 def test_softmax_only_leaves_out_the_out_conv_bias_and_keeps_the_softmax():
-  """softmax_only=True (the sampler's call): with matmul convolutions the logits lack out_conv's
-  bias, a constant per (t, k), so their softmax over the voxels is the true one; with XLA's
-  convolutions, or a jointwise skip (not shift-invariant), the logits are the true ones."""
+  """softmax_only=True: with matmul convolutions the logits lack out_conv's bias, a constant per
+  (t, k), so their softmax over the voxels is the true one, after either blend of a jointwise skip
+  too (its gate is one number per channel); with XLA's convolutions the logits are the true ones.
+  The probabilities (the sampler's call, folded or not) are the true logits' softmax."""
   cfg = dataclasses.replace(MICRO, conv_impl="matmul")
   variables = init_params(cfg, jax.random.key(0))
   bias = 3.0 + jnp.arange(cfg.motion_channels, dtype=jnp.float32)  # large, distinct per channel
@@ -263,14 +265,29 @@ def test_softmax_only_leaves_out_the_out_conv_bias_and_keeps_the_softmax():
   np.testing.assert_allclose(probs, Denoiser(cfg).apply(variables, *inputs, train=False), rtol=1e-4, atol=1e-7)
   xla = dataclasses.replace(cfg, conv_impl="xla")
   np.testing.assert_array_equal(logits(xla, softmax_only=True), logits(xla))
-  skip = dataclasses.replace(cfg, input_skip="jointwise")
-  skip_vars = init_params(skip, jax.random.key(0))
+  for mode in ("logits", "mixture"):
+    skip = dataclasses.replace(cfg, input_skip="jointwise", input_skip_blend=mode)
+    skip_vars = init_params(skip, jax.random.key(0))
+    skip_vars["params"]["out_conv"]["conv"]["bias"] = bias
+    # a U-Net with a say of its own, and a skip half open on some channels (x_t of unit scale)
+    skip_vars["params"]["out_conv"]["conv"]["kernel"] = 0.3 * jax.random.normal(
+        jax.random.key(5), skip_vars["params"]["out_conv"]["conv"]["kernel"].shape)
+    x_skip = x_folded.at[:, 1, 2, 1, :3].add(8.0)
+    _, unet_weight = JointwiseSkip(3).apply({"params": skip_vars["params"]["input_skip"]}, x_skip, inputs[1])
+    assert 0.0 < float(jnp.max(1.0 - unet_weight)) < 1.0  # where the two paths mix
 
-  def skip_logits(**kw):
-    return Denoiser(skip).apply(skip_vars, x_folded, *inputs[1:], train=False, return_logits=True,
-                                channels_last=True, **kw)
+    def skip_out(**kw):
+      return Denoiser(skip).apply(skip_vars, x_skip, *inputs[1:], train=False, channels_last=True, **kw)
 
-  np.testing.assert_array_equal(skip_logits(softmax_only=True), skip_logits())
+    true = skip_out(return_logits=True)
+    shifted = skip_out(return_logits=True, softmax_only=True)
+    if mode == "logits":  # (1 - gate) * bias is left out (the mixture's logits are normalised) ...
+      assert float(jnp.max(jnp.abs(true - shifted))) > 0.1
+    np.testing.assert_allclose(sm(shifted), sm(true), rtol=1e-4, atol=1e-7)  # ... and the softmax kept
+    np.testing.assert_allclose(skip_out(), sm(true), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(Denoiser(skip).apply(skip_vars, unfold_motion(x_skip, cfg.num_frames, cfg.num_joints),
+                                                    *inputs[1:], train=False),
+                               unfold_motion(sm(true), cfg.num_frames, cfg.num_joints), rtol=1e-4, atol=1e-7)
   reg = dataclasses.replace(MICRO, representation="regression")
   reg_inputs = make_inputs(reg, 1)
   with pytest.raises(ValueError, match="softmax_only=True needs representation='heatmap'"):

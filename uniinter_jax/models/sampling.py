@@ -118,7 +118,7 @@ def sample_layout(model: Denoiser):
 
 def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array, *,
                     target_scale: float = 1.0, drop: tuple[str, ...] = DROPPABLE, hoist: bool = True,
-                    channels_last: bool = False):
+                    channels_last: bool = False, softmax_of_logits: bool = False):
   """The sampler's denoise_fn for `model` with fixed conditions.
 
   Args:
@@ -134,7 +134,10 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
       False: the plain one-shot call per step (the reference).
     channels_last: heatmap representation only: x_t and x0_hat in the Denoiser's folded
       layout f32[B, X, Y, Z, T * K] (`fold_motion`), with no transpose inside the call (the
-      softmax runs over axes 1-3); use with `diffusion.ddim_sample(..., layout=sample_layout(model))`.
+      distributions are over axes 1-3); use with `diffusion.ddim_sample(..., layout=sample_layout(model))`.
+    softmax_of_logits: heatmap representation only: the reference path, the Denoiser's logits
+      then their softmax over the voxels (the same x0_hat to float rounding, slower with the
+      jointwise skip's mixture; `experiments.benchmark sampler` times the two).
   Returns:
     denoise_fn(x_t f32[B, ...], t int32[B], keep bool[B]) -> x0_hat f32[B, ...], evaluated
     with train=False.
@@ -146,15 +149,20 @@ def make_denoise_fn(model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
   if channels_last and not heatmap:
     raise ValueError("make_denoise_fn: channels_last=True needs representation='heatmap', "
                      f"got {model.config.representation!r}")
-  # softmax_only: `finish` (or the Denoiser itself) takes the softmax, so out_conv's bias,
-  # constant over the voxels, is left out of the logits (the same x0_hat to float rounding)
-  kwargs = {"return_logits": True, "channels_last": True} if channels_last else {}
-  if heatmap:
-    kwargs["softmax_only"] = True
+  # The Denoiser returns the voxel distributions (in the folded layout with channels_last),
+  # computed without out_conv's bias, a constant over the voxels (the same x0_hat to float
+  # rounding), and for the jointwise skip's mixture without the blend's logits.
+  kwargs = {"channels_last": True} if channels_last else {}
+  if softmax_of_logits:
+    if not heatmap:
+      raise ValueError("make_denoise_fn: softmax_of_logits=True needs representation='heatmap', "
+                       f"got {model.config.representation!r}")
+    kwargs.update(return_logits=True, softmax_only=True)
+  axes = (1, 2, 3) if channels_last else (-3, -2, -1)
 
   def finish(out):
-    if channels_last:  # logits [B, X, Y, Z, T*K] -> softmax over the voxels, per channel
-      out = jax.nn.softmax(out, axis=(1, 2, 3))
+    if softmax_of_logits:
+      out = jax.nn.softmax(out, axis=axes)
     return diffusion.heatmap_to_diffusion(out, target_scale) if heatmap else out
 
   if not hoist:

@@ -112,6 +112,31 @@ def blend(unet_logits: jax.Array, evidence: jax.Array, gate: jax.Array, mode: st
   return jnp.logaddexp(lu, le)
 
 
+def mixture_probabilities(unet_logits: jax.Array, evidence: jax.Array, gate: jax.Array,
+                          evidence_max: jax.Array | None = None) -> jax.Array:
+  """The voxel distribution of the 'mixture' blend, (1 - g) softmax(unet) + g softmax(evidence),
+  computed as probabilities: `softmax(blend(..., 'mixture'))` to float rounding, without the
+  blend's log-softmaxes, logaddexp and the final softmax (the sampler's output, which needs only
+  the distribution; a 32-pair tiny volume 0.56 -> 0.36 s, docs/benchmarks.md).
+
+  Args:
+    unet_logits, evidence: f32[B, X, Y, Z, C]; gate: f32[B, 1, 1, 1, C] in [0, 1].
+    evidence_max: f32[B, 1, 1, 1, C], the evidence's max over the voxels where the caller knows
+      it without a pass over the volume (it only shifts the exponent); default: computed.
+  Returns:
+    f32[B, X, Y, Z, C], each channel summing to 1 over the voxels.
+  """
+  axes = (1, 2, 3)
+  if evidence_max is None:
+    evidence_max = jnp.max(evidence, axis=axes, keepdims=True)
+  pu = jnp.exp(unet_logits - jnp.max(unet_logits, axis=axes, keepdims=True))
+  pe = jnp.exp(evidence - evidence_max)
+  # one normalisation per channel, folded into the weights: no normalised volume is formed
+  wu = (1.0 - gate) / jnp.sum(pu, axis=axes, keepdims=True)
+  we = gate / jnp.sum(pe, axis=axes, keepdims=True)
+  return wu * pu + we * pe
+
+
 class JointwiseSkip(nn.Module):
   """See the module docstring.
 
@@ -124,9 +149,13 @@ class JointwiseSkip(nn.Module):
   blend: str = "logits"
 
   @nn.compact
-  def __call__(self, x: jax.Array, t: jax.Array, unet_logits: jax.Array | None = None):
+  def __call__(self, x: jax.Array, t: jax.Array, unet_logits: jax.Array | None = None, *,
+               probabilities: bool = False):
     """(skip logits gate * evidence, U-Net weight 1 - gate), or, with `unet_logits`
-    (f32[B, X, Y, Z, C]), the blended logits f32[B, X, Y, Z, C]."""
+    (f32[B, X, Y, Z, C]), the blended logits f32[B, X, Y, Z, C]; with `probabilities=True` as
+    well, their softmax over the voxels (`mixture_probabilities` for the 'mixture' blend)."""
+    if probabilities and unet_logits is None:
+      raise ValueError("JointwiseSkip: probabilities=True needs unet_logits")
     x = x.astype(jnp.promote_types(x.dtype, jnp.float32))
     taps = tuple(self.param(f"taps_{a}", _delta(self.kernel), (self.kernel,)) for a in "xyz")
     z = separable_filter(x, taps)
@@ -137,11 +166,17 @@ class JointwiseSkip(nn.Module):
     g = nn.softplus(nn.Dense(1, kernel_init=nn.initializers.zeros,
                              bias_init=nn.initializers.constant(bias), name="gain_fc2")(h))
     z = z / rms
-    gate = jax.lax.stop_gradient(
-        jnp.clip((jnp.max(z, axis=(1, 2, 3), keepdims=True) - GATE_LO) / (GATE_HI - GATE_LO), 0.0, 1.0))
+    z_max = jnp.max(z, axis=(1, 2, 3), keepdims=True)
+    gate = jax.lax.stop_gradient(jnp.clip((z_max - GATE_LO) / (GATE_HI - GATE_LO), 0.0, 1.0))
     log_floor = float(np.log(FLOOR))
     core = g[:, None, None, None, :] * jnp.log(jnp.maximum(z - KAPPA, 1e-30))
     evidence = jnp.maximum(jnp.where(z > KAPPA, core, log_floor), log_floor)
+    if probabilities and self.blend == "mixture":
+      # the evidence rises with z (g > 0), so its max is the peak's: no pass over the volume
+      top = jnp.maximum(g[:, None, None, None, :] * jnp.log(jnp.maximum(z_max - KAPPA, 1e-30)), log_floor)
+      return mixture_probabilities(unet_logits, evidence, gate, top)
+    if probabilities:
+      return jax.nn.softmax(blend(unet_logits, evidence, gate, self.blend), axis=(1, 2, 3))
     if unet_logits is not None:
       return blend(unet_logits, evidence, gate, self.blend)
     return gate * evidence, 1.0 - gate

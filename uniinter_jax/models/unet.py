@@ -9,14 +9,15 @@
     text f32[B, D_text]         CLIP text features
     ->   f32[B, T, K, X, Y, Z]  softmax over the X*Y*Z voxels per (t, k) (sums to 1), or the
                                 float32 logits with `return_logits=True`; with
-                                `return_logits=True, channels_last=True`, x_t is given and the
-                                logits returned in the folded layout f32[B, X, Y, Z, T*K]
-                                (`fold_motion`; no transposes; what the fused training step
-                                and `losses.fused_heatmap_terms` use). `softmax_only=True`:
-                                the caller uses only the softmax over the voxels, so the
-                                logits may differ from the true ones by a constant per
-                                (t, k): out_conv's bias is then not added (matmul convs, no
-                                jointwise skip), which the sampler uses.
+                                `channels_last=True`, x_t is given and the output returned in
+                                the folded layout f32[B, X, Y, Z, T*K] (`fold_motion`; no
+                                transposes): the logits (what the fused training step and
+                                `losses.fused_heatmap_terms` use) or the probabilities (what
+                                the sampler uses). `softmax_only=True`: the caller uses only
+                                the softmax over the voxels, so the logits may differ from the
+                                true ones by a constant per (t, k): out_conv's bias is then not
+                                added (matmul convs), nor is it for the probabilities at
+                                train=False.
   regression representation ("w/o space dist" ablation):
     x_t  f32[B, T, K, 3]        noisy joint coordinates (diffusion units)
     ->   f32[B, T, K, 3]        predicted clean coordinates (same units).
@@ -100,9 +101,8 @@ class Denoiser(nn.Module):
                train: bool, return_logits: bool = False, channels_last: bool = False,
                softmax_only: bool = False) -> jax.Array:
     cfg = self.config
-    if channels_last and not (return_logits and cfg.representation == "heatmap"):
-      raise ValueError("Denoiser: channels_last=True needs return_logits=True and representation='heatmap', "
-                       f"got return_logits={return_logits}, representation={cfg.representation!r}")
+    if channels_last and cfg.representation != "heatmap":
+      raise ValueError(f"Denoiser: channels_last=True needs representation='heatmap', got {cfg.representation!r}")
     if softmax_only and cfg.representation != "heatmap":
       raise ValueError(f"Denoiser: softmax_only=True needs representation='heatmap', got {cfg.representation!r}")
     self.check_inputs(x_t, t, uiv, text, channels_last)
@@ -113,20 +113,23 @@ class Denoiser(nn.Module):
     if cfg.representation == "heatmap":
       x_folded = x_t if channels_last else fold_motion(x_t)
       h = self._unet(x_folded.astype(dtype), emb, conds, train)
-      # softmax_only: the caller takes only the softmax over the voxels of each channel, which a
-      # per-channel constant does not change, so out_conv's bias (one) is left out where nothing
-      # after it is non-linear in the logits (the jointwise skip's blend is): an add fewer in
-      # the passes over the T*K volumes (the DDIM call 2.38 -> 1.81 s, docs/benchmarks.md).
-      drop_bias = softmax_only and cfg.conv_impl == "matmul" and cfg.input_skip != "jointwise"
-      logits = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(
-          h, bias=not drop_bias)
+      # A per-channel constant does not change a channel's softmax over the voxels, nor does it
+      # after either blend of the jointwise skip (the gate is one number per channel). So where
+      # only that softmax is used (softmax_only, or the probabilities outside training, where the
+      # bias keeps its gradient), out_conv's bias is left out: an add fewer in the passes over
+      # the T*K volumes (the DDIM call 2.38 -> 1.81 s, docs/benchmarks.md).
+      drop_bias = (softmax_only or not (return_logits or train)) and cfg.conv_impl == "matmul"
+      out = Conv3d(cfg.motion_channels, 3, dtype=dtype, impl=cfg.conv_impl, name="out_conv")(
+          h, bias=not drop_bias).astype(jnp.float32)
       if cfg.input_skip == "jointwise":
-        logits = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, name="input_skip")(
-            x_folded, t, logits.astype(jnp.float32))
+        # with probabilities asked for, the skip returns the blend's distribution directly
+        out = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, name="input_skip")(
+            x_folded, t, out, probabilities=not return_logits)
+      elif not return_logits:
+        out = jax.nn.softmax(out, axis=(1, 2, 3))
       if channels_last:
-        return logits.astype(jnp.float32)
-      logits = unfold_motion(logits.astype(jnp.float32), cfg.num_frames, cfg.num_joints)
-      return logits if return_logits else voxel_softmax(logits)
+        return out
+      return unfold_motion(out, cfg.num_frames, cfg.num_joints)
     if return_logits:
       raise ValueError("Denoiser: return_logits=True needs representation='heatmap', "
                        f"got {cfg.representation!r}")

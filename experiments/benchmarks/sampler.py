@@ -1,0 +1,83 @@
+"""The sampler's denoiser output against its reference, alternating in one process.
+
+`python -m experiments.benchmark sampler [--scale=tiny] [--batch=32] [--ddim-steps=5] [--eta=E] [--rounds=6]
+[--workdir=RUN]`
+
+Both programs are one DDIM sample through `generate.sample_joints` (`programs.ddim_program`),
+the config's own model and sampler at the scale (tiny: the recipe's jointwise skip with the
+mixture blend, 5 steps at eta 1), with the initial parameters, or `--workdir`'s run (its config,
+its sampler and its EMA weights: logits as trained, where the initial U-Net's are constant). **ours**: the Denoiser returns each channel's distribution over
+the voxels (`models.skip.mixture_probabilities` for the mixture, without out_conv's bias).
+**reference**: the Denoiser returns the logits and the sampler takes their softmax
+(`make_denoise_fn(..., softmax_of_logits=True)`). The rounds alternate the two, so a phase of
+the machine slows both alike; the ratio is reference / ours of the medians, and the joints of
+the two samples are compared.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from experiments.benchmarks import _measure, programs
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(prog="python -m experiments.benchmark sampler", description=__doc__.splitlines()[0])
+  p.add_argument("--scale", default="tiny", choices=tuple(programs.SCALES))
+  p.add_argument("--batch", type=int, default=32, help="(window, sample) pairs per call (evaluate's --chunk)")
+  p.add_argument("--ddim-steps", type=int, default=None, help="denoiser calls (default: the config's sampler)")
+  p.add_argument("--eta", type=float, default=None, help="DDIM eta (default: the config's sampler)")
+  p.add_argument("--rounds", type=int, default=6, help="timed runs of each program, alternating, after one warm-up")
+  p.add_argument("--workdir", help="a trained run: its config and weights (--scale is then the run's)")
+  p.add_argument("--json", help="also write the figures here")
+  args = p.parse_args(argv)
+  if args.batch < 1 or args.rounds < 1:
+    p.error(f"--batch and --rounds: expected >= 1, got {args.batch} and {args.rounds}")
+  variables = None
+  if args.workdir:
+    from uniinter_jax.generate import Generator
+    gen = Generator.from_workdir(args.workdir)
+    setup, config, variables, args.scale = gen.setup, gen.config, gen.variables, f"{args.workdir} ({gen.config.scale})"
+  else:
+    setup, config, _ = programs.build(args.scale, args.batch)
+  if args.workdir:
+    from experiments import _cli
+    steps, eta = _cli.sampler_settings(args.workdir, args.ddim_steps, args.eta)
+  else:
+    steps = int(config.sampling.num_steps) if args.ddim_steps is None else args.ddim_steps
+    eta = float(config.sampling.eta) if args.eta is None else args.eta
+  progs = {}
+  for name, reference in (("ours", False), ("reference", True)):
+    compile_s, run, compiled = programs.ddim_program(setup, steps, return_compiled=True, batch=args.batch, eta=eta,
+                                                     softmax_of_logits=reference, variables=variables)
+    progs[name] = (compile_s, run, np.asarray(run()))  # the warm-up's joints
+  times = {name: [] for name in progs}
+  for _ in range(args.rounds):
+    for name, (_, run, _) in progs.items():
+      t0 = time.perf_counter()
+      run()
+      times[name].append(time.perf_counter() - t0)
+  med = {name: float(np.median(v)) for name, v in times.items()}
+  diff = float(np.max(np.abs(progs["ours"][2] - progs["reference"][2])))
+  cpu = _measure.cpu_model()
+  print(f"# {args.scale} DDIM sample of {steps} denoiser calls at eta {eta:g}, batch {args.batch}, {cpu}")
+  print("| program | compile | median | min | runs |")
+  print("|---|---|---|---|---|")
+  for name, v in times.items():
+    print(f"| {name} | {progs[name][0]:.1f} s | {med[name]:.3f} s | {min(v):.3f} s | "
+          f"{', '.join(f'{x:.2f}' for x in v)} |")
+  print(f"reference / ours: {med['reference'] / med['ours']:.2f}x; joints differ by at most {diff:.2e} m")
+  if args.json:
+    with open(args.json, "w") as f:
+      json.dump({"scale": args.scale, "batch": args.batch, "ddim_steps": steps, "eta": eta, "cpu_model": cpu,
+                 "times_s": times, "median_s": med, "compile_s": {n: v[0] for n, v in progs.items()},
+                 "ratio": med["reference"] / med["ours"], "max_joint_diff_m": diff}, f, indent=1)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
