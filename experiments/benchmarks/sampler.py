@@ -39,15 +39,13 @@ def main(argv=None) -> int:
     p.error(f"--batch and --rounds: expected >= 1, got {args.batch} and {args.rounds}")
   variables = None
   if args.workdir:
+    from experiments import _cli
     from uniinter_jax.generate import Generator
     gen = Generator.from_workdir(args.workdir)
-    setup, config, variables, args.scale = gen.setup, gen.config, gen.variables, f"{args.workdir} ({gen.config.scale})"
-  else:
-    setup, config, _ = programs.build(args.scale, args.batch)
-  if args.workdir:
-    from experiments import _cli
+    setup, variables, args.scale = gen.setup, gen.variables, f"{args.workdir} ({gen.config.scale})"
     steps, eta = _cli.sampler_settings(args.workdir, args.ddim_steps, args.eta)
   else:
+    setup, config, _ = programs.build(args.scale, args.batch)
     steps = int(config.sampling.num_steps) if args.ddim_steps is None else args.ddim_steps
     eta = float(config.sampling.eta) if args.eta is None else args.eta
   progs = {}

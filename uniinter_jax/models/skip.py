@@ -117,7 +117,7 @@ def mixture_probabilities(unet_logits: jax.Array, evidence: jax.Array, gate: jax
   """The voxel distribution of the 'mixture' blend, (1 - g) softmax(unet) + g softmax(evidence),
   computed as probabilities: `softmax(blend(..., 'mixture'))` to float rounding, without the
   blend's log-softmaxes, logaddexp and the final softmax (the sampler's output, which needs only
-  the distribution; a 32-pair tiny volume 0.56 -> 0.36 s, docs/benchmarks.md).
+  the distribution; the tiny recipe's sample 1.10x faster, docs/benchmarks.md).
 
   Args:
     unet_logits, evidence: f32[B, X, Y, Z, C]; gate: f32[B, 1, 1, 1, C] in [0, 1].
@@ -169,12 +169,15 @@ class JointwiseSkip(nn.Module):
     z_max = jnp.max(z, axis=(1, 2, 3), keepdims=True)
     gate = jax.lax.stop_gradient(jnp.clip((z_max - GATE_LO) / (GATE_HI - GATE_LO), 0.0, 1.0))
     log_floor = float(np.log(FLOOR))
-    core = g[:, None, None, None, :] * jnp.log(jnp.maximum(z - KAPPA, 1e-30))
-    evidence = jnp.maximum(jnp.where(z > KAPPA, core, log_floor), log_floor)
+
+    def evidence_of(v):
+      core = g[:, None, None, None, :] * jnp.log(jnp.maximum(v - KAPPA, 1e-30))
+      return jnp.maximum(jnp.where(v > KAPPA, core, log_floor), log_floor)
+
+    evidence = evidence_of(z)
     if probabilities and self.blend == "mixture":
       # the evidence rises with z (g > 0), so its max is the peak's: no pass over the volume
-      top = jnp.maximum(g[:, None, None, None, :] * jnp.log(jnp.maximum(z_max - KAPPA, 1e-30)), log_floor)
-      return mixture_probabilities(unet_logits, evidence, gate, top)
+      return mixture_probabilities(unet_logits, evidence, gate, evidence_of(z_max))
     if probabilities:
       return jax.nn.softmax(blend(unet_logits, evidence, gate, self.blend), axis=(1, 2, 3))
     if unet_logits is not None:
