@@ -1,5 +1,6 @@
 """`python -m experiments.benchmark sampler`: the sampler's denoiser output against its
-reference (the logits, then their softmax), end to end at the tiny scale."""
+reference (the logits, then their softmax, or the convolutions' taps summed in a loop), end to
+end at the tiny scale."""
 import json
 import subprocess
 import sys
@@ -7,18 +8,21 @@ import sys
 import pytest
 
 
-def test_sampler_command_on_the_tiny_sample(tmp_path):
+@pytest.mark.parametrize("reference", ["logits", "looped-taps"])
+def test_sampler_command_on_the_tiny_sample(tmp_path, reference):
   out = tmp_path / "sampler.json"
   cmd = [sys.executable, "-m", "experiments.benchmark", "sampler", "--scale=tiny", "--batch=1", "--ddim-steps=2",
-         "--rounds=2", f"--json={out}"]
+         "--rounds=2", f"--json={out}", f"--reference={reference}"]
   proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
   assert proc.returncode == 0, proc.stderr[-3000:]
   rep = json.loads(out.read_text())
-  assert rep["batch"] == 1 and rep["ddim_steps"] == 2 and rep["eta"] == 1.0  # the recipe's eta
+  assert rep["reference"] == reference and rep["batch"] == 1 and rep["ddim_steps"] == 2 and rep["eta"] == 1.0  # the recipe's eta
   assert set(rep["times_s"]) == {"ours", "reference"} and all(len(v) == 2 for v in rep["times_s"].values())
   assert rep["ratio"] == pytest.approx(rep["median_s"]["reference"] / rep["median_s"]["ours"])
   # the same sample to float rounding: 1 mm is far below any wrong distribution's shift
   assert 0.0 <= rep["max_joint_diff_m"] < 1e-3
+  if reference == "looped-taps":  # the taps summed in the same order: the same bits
+    assert rep["max_joint_diff_m"] == 0.0
   assert "reference / ours:" in proc.stdout and "| ours |" in proc.stdout and "| reference |" in proc.stdout
 
 

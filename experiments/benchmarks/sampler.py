@@ -1,21 +1,24 @@
 """The sampler's denoiser output against its reference, alternating in one process.
 
 `python -m experiments.benchmark sampler [--scale=tiny] [--batch=32] [--ddim-steps=5] [--eta=E] [--rounds=6]
-[--workdir=RUN]`
+[--workdir=RUN] [--reference=logits|looped-taps]`
 
 Both programs are one DDIM sample through `generate.sample_joints` (`programs.ddim_program`),
 the config's own model and sampler at the scale (tiny: the recipe's jointwise skip with the
 mixture blend, 5 steps at eta 1), with the initial parameters, or `--workdir`'s run (its config,
 its sampler and its EMA weights: logits as trained, where the initial U-Net's are constant). **ours**: the Denoiser returns each channel's distribution over
 the voxels (`models.skip.mixture_probabilities` for the mixture, without out_conv's bias).
-**reference**: the Denoiser returns the logits and the sampler takes their softmax
-(`make_denoise_fn(..., softmax_of_logits=True)`). The rounds alternate the two, so a phase of
-the machine slows both alike; the ratio is reference / ours of the medians, and the joints of
+**reference** (`--reference=logits`, the default): the Denoiser returns the logits and the
+sampler takes their softmax (`make_denoise_fn(..., softmax_of_logits=True)`);
+`--reference=looped-taps`: ours with the convolutions' tap sums in a loop over the taps
+(`models.layers.looped_taps`, the training step's form) instead of one fusion. The rounds
+alternate the two, so a phase of the machine slows both alike; the ratio is reference / ours of the medians, and the joints of
 the two samples are compared.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -33,6 +36,8 @@ def main(argv=None) -> int:
   p.add_argument("--eta", type=float, default=None, help="DDIM eta (default: the config's sampler)")
   p.add_argument("--rounds", type=int, default=6, help="timed runs of each program, alternating, after one warm-up")
   p.add_argument("--workdir", help="a trained run: its config and weights (--scale is then the run's)")
+  p.add_argument("--reference", default="logits", choices=("logits", "looped-taps"),
+                 help="what ours is timed against (see above)")
   p.add_argument("--json", help="also write the figures here")
   args = p.parse_args(argv)
   if args.batch < 1 or args.rounds < 1:
@@ -48,10 +53,13 @@ def main(argv=None) -> int:
     setup, config, _ = programs.build(args.scale, args.batch)
     steps = int(config.sampling.num_steps) if args.ddim_steps is None else args.ddim_steps
     eta = float(config.sampling.eta) if args.eta is None else args.eta
+  from uniinter_jax.models import layers
   progs = {}
-  for name, reference in (("ours", False), ("reference", True)):
-    compile_s, run, compiled = programs.ddim_program(setup, steps, return_compiled=True, batch=args.batch, eta=eta,
-                                                     softmax_of_logits=reference, variables=variables)
+  for name in ("ours", "reference"):
+    logits = name == "reference" and args.reference == "logits"
+    with layers.looped_taps() if name == "reference" and args.reference == "looped-taps" else contextlib.nullcontext():
+      compile_s, run, compiled = programs.ddim_program(setup, steps, return_compiled=True, batch=args.batch, eta=eta,
+                                                       softmax_of_logits=logits, variables=variables)
     progs[name] = (compile_s, run, np.asarray(run()))  # the warm-up's joints
   times = {name: [] for name in progs}
   for _ in range(args.rounds):
@@ -62,7 +70,8 @@ def main(argv=None) -> int:
   med = {name: float(np.median(v)) for name, v in times.items()}
   diff = float(np.max(np.abs(progs["ours"][2] - progs["reference"][2])))
   cpu = _measure.cpu_model()
-  print(f"# {args.scale} DDIM sample of {steps} denoiser calls at eta {eta:g}, batch {args.batch}, {cpu}")
+  print(f"# {args.scale} DDIM sample of {steps} denoiser calls at eta {eta:g}, batch {args.batch}, "
+        f"reference {args.reference}, {cpu}")
   print("| program | compile | median | min | runs |")
   print("|---|---|---|---|---|")
   for name, v in times.items():
@@ -71,7 +80,8 @@ def main(argv=None) -> int:
   print(f"reference / ours: {med['reference'] / med['ours']:.2f}x; joints differ by at most {diff:.2e} m")
   if args.json:
     with open(args.json, "w") as f:
-      json.dump({"scale": args.scale, "batch": args.batch, "ddim_steps": steps, "eta": eta, "cpu_model": cpu,
+      json.dump({"scale": args.scale, "reference": args.reference, "batch": args.batch, "ddim_steps": steps,
+                 "eta": eta, "cpu_model": cpu,
                  "times_s": times, "median_s": med, "compile_s": {n: v[0] for n, v in progs.items()},
                  "ratio": med["reference"] / med["ours"], "max_joint_diff_m": diff}, f, indent=1)
   return 0

@@ -145,10 +145,12 @@ def test_resblock_matmul_folds_the_norm_with_the_same_parameters():
     np.testing.assert_allclose(g, r, rtol=1e-3, atol=1e-4 * float(jnp.max(jnp.abs(r))) + 1e-7)
 
 
-@pytest.mark.parametrize("c_in,c_out,kernel,stride,shape", [(40, 4, 3, 2, (2, 7, 6, 5)), (40, 3, 5, 2, (1, 9, 8, 7)),
+@pytest.mark.parametrize("c_in,c_out,kernel,stride,shape", [(40, 4, 3, 1, (2, 6, 5, 4)), (40, 4, 3, 2, (2, 7, 6, 5)),
+                                                            (40, 3, 5, 2, (1, 9, 8, 7)),
                                                             (60, 2, 3, 3, (1, 8, 7, 9))])
 def test_looped_shift_sum_with_strides(c_in, c_out, kernel, stride, shape):
-  """C_in > stride^3 C_out: the shift-sum form at strides 2 and 3 (its loop slices with the stride)."""
+  """C_in > stride^3 C_out: the shift-sum form at strides 1 to 3 (its slices with the stride), fused
+  when undifferentiated and looped under differentiation."""
   x = jax.random.normal(jax.random.key(0), shape + (c_in,))
   w = jax.random.normal(jax.random.key(1), (kernel,) * 3 + (c_in, c_out))
   p = kernel // 2
@@ -158,9 +160,15 @@ def test_looped_shift_sum_with_strides(c_in, c_out, kernel, stride, shape):
   product = "f32[" + ",".join(str(d) for d in shape + (kernel ** 3 * c_out,)) + "]"
   assert product in str(jax.make_jaxpr(ours)(x, w))  # the shift-sum form ran: x @ [C_in, k^3 C_out]
   want = ref(x, w)
-  np.testing.assert_allclose(ours(x, w), want, atol=1e-5 * float(jnp.max(jnp.abs(want))))
+  got = ours(x, w)
+  np.testing.assert_allclose(got, want, atol=1e-5 * float(jnp.max(jnp.abs(want))))
+  # undifferentiated, the taps are summed in one fusion (no loop); under differentiation in a
+  # loop: the same sum in the same order, so the same values to the bit
+  assert "stablehlo.while" not in jax.jit(ours).lower(x, w).as_text()
+  primal, pullback = jax.vjp(ours, x, w)
+  np.testing.assert_array_equal(primal, got)
   ct = jax.random.normal(jax.random.key(2), want.shape)
-  for g, r in zip(jax.vjp(ours, x, w)[1](ct), jax.vjp(ref, x, w)[1](ct)):
+  for g, r in zip(pullback(ct), jax.vjp(ref, x, w)[1](ct)):
     np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(r))))
 
 

@@ -8,6 +8,7 @@ Arrays are channels-last: volumes [B, X, Y, Z, C].
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from typing import Any, NamedTuple
@@ -380,19 +381,61 @@ def _slab_columns(xs: jax.Array, k: int, stride: int, out_shape) -> jax.Array:
   return _columns_loop(xp, k, stride, out_shape)
 
 
+_LOOPED_TAPS = False
+
+
+@contextlib.contextmanager
+def looped_taps():
+  """A context in which the convolutions traced sum their k^3 taps in the loop form when
+  undifferentiated too (the form the training step always uses): the reference that
+  `experiments.benchmark sampler --reference=looped-taps` times, the same values to the bit.
+  It applies to what is traced inside it; a program traced before keeps its form."""
+  global _LOOPED_TAPS
+  previous, _LOOPED_TAPS = _LOOPED_TAPS, True
+  try:
+    yield
+  finally:
+    _LOOPED_TAPS = previous
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
 def _shift_sum(y: jax.Array, geometry) -> jax.Array:
   """[B, X, Y, Z, k^3, C] -> [B, X', Y', Z', C]: sum over taps of tap's window of y[..., tap, :].
 
-  Summed in a lax.fori_loop over the k^3 taps, so the sum is stored: as one fusion, XLA's CPU
-  backend would fold the k^3 slices into every consumer and keep all of y (k^3 times the
-  output) alive until the backward pass; and one loop body is one kernel to compile, where
-  k^3 static slices are k^3.
+  Undifferentiated (the sampler's path) the k^3 windows are summed in one fusion that reads y
+  once, its sum stored by an optimization barrier (so no consumer repeats the k^3 slices): the
+  tiny in_conv of a 32-pair volume in 0.33 s, against 0.53 s with the loop (docs/benchmarks.md).
+  Under differentiation the forward is `_shift_sum_loop` (one loop body to compile), so the
+  training step's program is the loop's; both sum the taps in the same order (the same bits).
   """
+  if _LOOPED_TAPS:
+    return _shift_sum_loop(y, geometry)
+  k, stride, spatial, out_shape = geometry
+  yp, spans = _shift_sum_source(y, geometry)
+  acc = None
+  for t in range(k ** 3):
+    i, j, l = _tap(t, k)
+    part = jax.lax.slice(yp, (0, i, j, l, t, 0), (y.shape[0], i + spans[0], j + spans[1], l + spans[2], t + 1,
+                                                  y.shape[-1]), (1, stride, stride, stride, 1, 1))[:, :, :, :, 0, :]
+    acc = part if acc is None else acc + part
+  return jax.lax.optimization_barrier(acc)
+
+
+def _shift_sum_source(y: jax.Array, geometry):
+  """(y padded on X, Y, Z, the spans of the output's windows) of the shift-sum."""
   k, stride, spatial, out_shape = geometry
   pad = k // 2
   yp = jax.lax.pad(y, jnp.zeros((), y.dtype), ((0, 0, 0),) + ((pad, pad, 0),) * 3 + ((0, 0, 0),) * 2)
-  spans = tuple(stride * (n - 1) + 1 for n in out_shape)
+  return yp, tuple(stride * (n - 1) + 1 for n in out_shape)
+
+
+def _shift_sum_loop(y: jax.Array, geometry) -> jax.Array:
+  """`_shift_sum` in a lax.fori_loop over the k^3 taps, so the sum is stored: as one fusion,
+  XLA's CPU backend would fold the k^3 slices into every consumer and keep all of y (k^3
+  times the output) alive until the backward pass; and one loop body is one kernel to
+  compile, where k^3 static slices are k^3."""
+  k, stride, spatial, out_shape = geometry
+  yp, spans = _shift_sum_source(y, geometry)
 
   def body(t, acc):
     i, j, l = _tap(t, k)
@@ -405,7 +448,7 @@ def _shift_sum(y: jax.Array, geometry) -> jax.Array:
 
 
 def _shift_sum_fwd(y, geometry):
-  return _shift_sum(y, geometry), None
+  return _shift_sum_loop(y, geometry), None
 
 
 def _shift_sum_bwd(geometry, _, g):
