@@ -16,7 +16,8 @@ def test_sampler_command_on_the_tiny_sample(tmp_path, reference):
   proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
   assert proc.returncode == 0, proc.stderr[-3000:]
   rep = json.loads(out.read_text())
-  assert rep["reference"] == reference and rep["batch"] == 1 and rep["ddim_steps"] == 2 and rep["eta"] == 1.0  # the recipe's eta
+  assert rep["reference"] == reference and rep["batch"] == 1 and rep["ddim_steps"] == 2
+  assert rep["eta"] == 1.0  # the recipe's eta
   assert set(rep["times_s"]) == {"ours", "reference"} and all(len(v) == 2 for v in rep["times_s"].values())
   assert rep["ratio"] == pytest.approx(rep["median_s"]["reference"] / rep["median_s"]["ours"])
   # the same sample to float rounding: 1 mm is far below any wrong distribution's shift

@@ -6,14 +6,15 @@
 Both programs are one DDIM sample through `generate.sample_joints` (`programs.ddim_program`),
 the config's own model and sampler at the scale (tiny: the recipe's jointwise skip with the
 mixture blend, 5 steps at eta 1), with the initial parameters, or `--workdir`'s run (its config,
-its sampler and its EMA weights: logits as trained, where the initial U-Net's are constant). **ours**: the Denoiser returns each channel's distribution over
-the voxels (`models.skip.mixture_probabilities` for the mixture, without out_conv's bias).
+its sampler and its EMA weights: logits as trained, where the initial U-Net's are constant).
+**ours**: the Denoiser returns each channel's distribution over the voxels
+(`models.skip.mixture_probabilities` for the mixture, without out_conv's bias).
 **reference** (`--reference=logits`, the default): the Denoiser returns the logits and the
 sampler takes their softmax (`make_denoise_fn(..., softmax_of_logits=True)`);
 `--reference=looped-taps`: ours with the convolutions' tap sums in a loop over the taps
 (`models.layers.looped_taps`, the training step's form) instead of one fusion. The rounds
-alternate the two, so a phase of the machine slows both alike; the ratio is reference / ours of the medians, and the joints of
-the two samples are compared.
+alternate the two, so a phase of the machine slows both alike; the ratio is reference / ours of
+the medians, and the joints of the two samples are compared.
 """
 from __future__ import annotations
 
