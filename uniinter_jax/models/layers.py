@@ -403,8 +403,8 @@ def _shift_sum(y: jax.Array, geometry) -> jax.Array:
   """[B, X, Y, Z, k^3, C] -> [B, X', Y', Z', C]: sum over taps of tap's window of y[..., tap, :].
 
   Undifferentiated (the sampler's path) the k^3 windows are summed in one fusion that reads y
-  once, its sum stored by an optimization barrier (so no consumer repeats the k^3 slices): the
-  tiny in_conv of a 32-pair volume in 0.33 s, against 0.53 s with the loop (docs/benchmarks.md).
+  once, its sum stored by an optimization barrier (so no consumer repeats the k^3 slices): a
+  tiny recipe sample 1.05x faster than with the loop (docs/benchmarks.md).
   Under differentiation the forward is `_shift_sum_loop` (one loop body to compile), so the
   training step's program is the loop's; both sum the taps in the same order (the same bits).
   """
