@@ -22,8 +22,10 @@ def test_sampler_command_on_the_tiny_sample(tmp_path, reference):
   assert rep["ratio"] == pytest.approx(rep["median_s"]["reference"] / rep["median_s"]["ours"])
   # the same sample to float rounding: 1 mm is far below any wrong distribution's shift
   assert 0.0 <= rep["max_joint_diff_m"] < 1e-3
-  if reference == "looped-taps":  # the taps summed in the same order: the same bits
-    assert rep["max_joint_diff_m"] == 0.0
+  if reference == "looped-taps":
+    # the taps are summed in the same order, so only a consumer fused differently (a contracted
+    # multiply-add) can round apart: float32 rounding of metre-scale joints, far below 10 um
+    assert rep["max_joint_diff_m"] < 1e-5
   assert "reference / ours:" in proc.stdout and "| ours |" in proc.stdout and "| reference |" in proc.stdout
 
 

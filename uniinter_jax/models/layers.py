@@ -388,8 +388,10 @@ _LOOPED_TAPS = False
 def looped_taps():
   """A context in which the convolutions traced sum their k^3 taps in the loop form when
   undifferentiated too (the form the training step always uses): the reference that
-  `experiments.benchmark sampler --reference=looped-taps` times, the same values to the bit.
-  It applies to what is traced inside it; a program traced before keeps its form."""
+  `experiments.benchmark sampler --reference=looped-taps` times. The sums are the same to the bit
+  (the same order); a whole program's output to float rounding, as XLA may fuse their consumers
+  differently (the paper_w16 sample's joints within 7.7e-7 m). It applies to what is traced
+  inside it; a program traced before keeps its form."""
   global _LOOPED_TAPS
   previous, _LOOPED_TAPS = _LOOPED_TAPS, True
   try:
