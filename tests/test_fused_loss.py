@@ -285,3 +285,32 @@ def test_fused_x_t_equals_q_sample_of_the_draws(tiny_step_inputs, rng):
   assert not np.allclose(noise[:, :half], noise[:, half:2 * half])  # blocks draw different noise
   assert not np.allclose(noise[0], noise[1])  # and so do the samples
   assert abs(float(jnp.mean(noise))) < 0.01 and abs(float(jnp.std(noise)) - 1.0) < 0.01
+
+
+def test_the_step_scores_the_mixture_from_its_parts_as_the_blends_logits_would(tiny_step_inputs):
+  """The recipe's 'mixture' blend: the fused step scores it from its parts
+  (`losses.fused_mixture_terms`); under `step.mixture_as_logits`, the reference, through the
+  blend's logits. The same loss and gradient to float rounding (the bound of the micro-batch
+  test: sums of B * X * Y * Z terms), each through its own custom VJP."""
+  from uniinter_jax.train import step
+  setup, batch, params = tiny_step_inputs
+  assert setup.model.input_skip == "jointwise" and setup.model.input_skip_blend == "mixture"
+  fused = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True))
+  key, ids = jax.random.key(5), jnp.arange(2, dtype=jnp.int32)
+
+  def f(p):
+    return step.loss_and_grads(p, fused, batch, key, ids, 1)
+
+  # a fresh function for each trace: jit and make_jaxpr cache a function's trace
+  (loss, _), grads = jax.jit(lambda p: f(p))(params)
+  ours = str(jax.make_jaxpr(lambda p: step.loss_fn(p, fused, batch, key, ids))(params))
+  with step.mixture_as_logits():
+    (loss_ref, _), grads_ref = jax.jit(lambda p: f(p))(params)
+    reference = str(jax.make_jaxpr(lambda p: step.loss_fn(p, fused, batch, key, ids))(params))
+  bound = float(np.finfo(np.float32).eps) * int(batch["joints"].shape[0]) * int(np.prod(setup.model.grid_shape))
+  np.testing.assert_allclose(loss, loss_ref, rtol=bound)
+  scale = float(jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree_util.tree_leaves(grads_ref))))
+  for a, b in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(grads_ref)):
+    assert float(jnp.linalg.norm(jnp.ravel(a - b))) / scale < bound, a.shape
+  assert "_mixture_terms" in ours and "_softmax_terms" not in ours
+  assert "_softmax_terms" in reference and "_mixture_terms" not in reference

@@ -285,28 +285,10 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
   Returns:
     (rec f32[B] per sample, pred_joints f32[B, T, K, 3] world metres).
   """
-  if not isinstance(grid, Grid):
-    raise ValueError(f"grid: expected a uniinter_jax.Grid, got {type(grid).__name__}")
-  if variant not in VARIANTS:
-    raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
-  if len(factors) != 3:
-    raise ValueError(f"factors: expected (f_x, f_y, f_z), got {len(factors)} arrays")
   logits = jnp.asarray(logits)
   dtype = jnp.promote_types(logits.dtype, jnp.float32)
+  fx, fy, fz, m, sizes = _check_factors(logits, factors, grid, mask, variant, rec_norm, channels_last, "logits")
   logits = logits.astype(dtype)
-  fx, fy, fz = (jnp.asarray(f).astype(dtype) for f in factors)
-  if fx.ndim != 4:
-    raise ValueError(f"factors: expected f_x of shape [B, T, K, X], got {fx.shape}")
-  b, t, k = fx.shape[:3]
-  sizes = tuple(grid.shape)
-  expected = (b,) + sizes + (t * k,) if channels_last else (b, t, k) + sizes
-  if tuple(jnp.shape(logits)) != expected:
-    raise ValueError(f"logits: expected shape {expected} (channels_last={channels_last}), got "
-                     f"{tuple(jnp.shape(logits))}")
-  for name, f, n in (("f_y", fy, sizes[1]), ("f_z", fz, sizes[2]), ("f_x", fx, sizes[0])):
-    if f.shape != (b, t, k, n):
-      raise ValueError(f"factors: expected {name} of shape {(b, t, k, n)}, got {f.shape}")
-  m = None if mask is None else _mask_for(mask, (b, t, k)).astype(dtype)
   if channels_last:  # logits [B, X, Y, Z, C]
     vox = (1, 2, 3)
     gx, gy, gz = heatmap.folded_factors(fx, fy, fz)
@@ -314,11 +296,78 @@ def fused_heatmap_terms(logits: jax.Array, factors, grid: Grid, *, mask: jax.Arr
     vox = (3, 4, 5)
     gx, gy, gz = fx[..., :, None, None], fy[..., None, :, None], fz[..., None, None, :]
   sq, ab, coords = _softmax_terms(logits, gx, gy, gz, vox, variant == "official")
+  return _rec_and_joints(sq, ab, coords, (fx, fy, fz), m, sizes, grid, variant, rec_norm)
+
+
+def fused_mixture_terms(unet_logits: jax.Array, evidence: jax.Array, gate: jax.Array,
+                        evidence_max: jax.Array, factors, grid: Grid, *, mask: jax.Array | None = None,
+                        variant: str = "paper", rec_norm: str = "mean") -> tuple[jax.Array, jax.Array]:
+  """`fused_heatmap_terms` of the jointwise skip's gated mixture, from its parts.
+
+  The prediction is p = (1 - g) softmax(unet_logits) + g softmax(evidence) per channel
+  (`models.skip.blend(..., 'mixture')`, whose softmax is p). The same values as
+  `fused_heatmap_terms(blend(...), ...)` to float rounding, without the blend's log-softmaxes,
+  logaddexp and the terms' own softmax, or their backward passes: a custom VJP
+  (`_mixture_terms`) recomputes the two exponentials and forms both logits' gradients in one
+  element-wise pass, from sums its forward pass already formed.
+
+  Args:
+    unet_logits, evidence: f32[B, X, Y, Z, T * K] (the folded layout, channel t * K + k).
+    gate: f32[B, 1, 1, 1, T * K] in [0, 1], the evidence's weight.
+    evidence_max: f32[B, 1, 1, 1, T * K], the evidence's max over the voxels (any value near it
+      keeps the exponentials in range: the result does not depend on it).
+    factors, grid, mask, variant, rec_norm: as `fused_heatmap_terms`.
+  Returns:
+    (rec f32[B] per sample, pred_joints f32[B, T, K, 3] world metres).
+  """
+  unet_logits, evidence = jnp.asarray(unet_logits), jnp.asarray(evidence)
+  dtype = jnp.promote_types(unet_logits.dtype, jnp.float32)
+  fx, fy, fz, m, sizes = _check_factors(unet_logits, factors, grid, mask, variant, rec_norm, True, "unet_logits")
+  shape = unet_logits.shape
+  for name, v, want in (("evidence", evidence, shape), ("gate", gate, (shape[0], 1, 1, 1, shape[-1])),
+                        ("evidence_max", evidence_max, (shape[0], 1, 1, 1, shape[-1]))):
+    if tuple(jnp.shape(v)) != tuple(want):
+      raise ValueError(f"{name}: expected shape {tuple(want)}, got {tuple(jnp.shape(v))}")
+  gx, gy, gz = heatmap.folded_factors(fx, fy, fz)
+  sq, ab, coords = _mixture_terms(unet_logits.astype(dtype), evidence.astype(dtype), jnp.asarray(gate, dtype),
+                                  jnp.asarray(evidence_max, dtype), gx, gy, gz, variant == "official")
+  return _rec_and_joints(sq, ab, coords, (fx, fy, fz), m, sizes, grid, variant, rec_norm)
+
+
+def _check_factors(logits, factors, grid, mask, variant, rec_norm, channels_last, name):
+  """Validated (f_x, f_y, f_z, mask as floats or None, grid sizes) of the fused terms."""
+  if not isinstance(grid, Grid):
+    raise ValueError(f"grid: expected a uniinter_jax.Grid, got {type(grid).__name__}")
+  if variant not in VARIANTS:
+    raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+  if rec_norm not in REC_NORMS:
+    raise ValueError(f"rec_norm: expected one of {REC_NORMS}, got {rec_norm!r}")
+  if len(factors) != 3:
+    raise ValueError(f"factors: expected (f_x, f_y, f_z), got {len(factors)} arrays")
+  dtype = jnp.promote_types(logits.dtype, jnp.float32)
+  fx, fy, fz = (jnp.asarray(f).astype(dtype) for f in factors)
+  if fx.ndim != 4:
+    raise ValueError(f"factors: expected f_x of shape [B, T, K, X], got {fx.shape}")
+  b, t, k = fx.shape[:3]
+  sizes = tuple(grid.shape)
+  expected = (b,) + sizes + (t * k,) if channels_last else (b, t, k) + sizes
+  if tuple(jnp.shape(logits)) != expected:
+    raise ValueError(f"{name}: expected shape {expected} (channels_last={channels_last}), got "
+                     f"{tuple(jnp.shape(logits))}")
+  for fname, f, n in (("f_y", fy, sizes[1]), ("f_z", fz, sizes[2]), ("f_x", fx, sizes[0])):
+    if f.shape != (b, t, k, n):
+      raise ValueError(f"factors: expected {fname} of shape {(b, t, k, n)}, got {f.shape}")
+  m = None if mask is None else _mask_for(mask, (b, t, k)).astype(dtype)
+  return fx, fy, fz, m, sizes
+
+
+def _rec_and_joints(sq, ab, coords, factors, m, sizes, grid, variant, rec_norm):
+  """(rec f32[B], joints f32[B, T, K, 3]) from the voxel sums of the fused terms."""
+  fx, fy, fz = factors
+  b, t, k = fx.shape[:3]
   voxel = jnp.stack([c.reshape(b, t, k) for c in coords], axis=-1)
   sq = sq.reshape(b, t, k)
   volume = float(sizes[0] * sizes[1] * sizes[2])
-  if rec_norm not in REC_NORMS:
-    raise ValueError(f"rec_norm: expected one of {REC_NORMS}, got {rec_norm!r}")
   if rec_norm == "target":
     sq = sq / jnp.maximum(jnp.prod(jnp.stack([jnp.sum(f * f, -1) for f in (fx, fy, fz)]), 0), 1e-30)
     ab = ab.reshape(b, t, k) / jnp.maximum(jnp.prod(jnp.stack([jnp.sum(f, -1) for f in (fx, fy, fz)]), 0), 1e-30)
@@ -399,6 +448,74 @@ def _softmax_terms_bwd(vox, official, res, cts):
 
 
 _softmax_terms.defvjp(_softmax_terms_fwd, _softmax_terms_bwd)
+
+
+_FOLDED_VOX = (1, 2, 3)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
+def _mixture_terms(u, e, gate, e_max, gx, gy, gz, official):
+  """`_softmax_terms` of p = (1 - gate) softmax(u) + gate softmax(e) over the folded layout's
+  voxel axes, T = gx * gy * gz: (sum (p - T)^2, sum |p - T| (official; else zeros), the
+  soft-argmax (c_0, c_1, c_2) in voxel units), the voxel axes kept as size 1.
+
+  p sums to 1 exactly, so c_a = sum(p * index_a) = (1 - g) sum(p_u index_a) + g sum(p_e index_a).
+  For dp = dL/dp, the logits' gradients are (1 - g) p_u (dp - sum(p_u dp)) and g p_e (dp -
+  sum(p_e dp)); dp is 2 g_sq (p - T) (+ g_ab sign(p - T)) + sum_a g_a index_a, so both sums
+  come from sums of p_u and p_e against (p - T), its sign and the indices that the forward pass
+  forms: the backward pass is one element-wise pass that recomputes the two exponentials.
+  """
+  return _mixture_terms_fwd(u, e, gate, e_max, gx, gy, gz, official)[0]
+
+
+def _mixture_parts(u, e, gate, e_max, gx, gy, gz, mu, su, se):
+  eu = jnp.exp(u - mu)
+  ee = jnp.exp(e - e_max)
+  wu = (1.0 - gate) / su
+  we = gate / se
+  diff = wu * eu + we * ee - gx * gy * gz
+  return eu, ee, wu, we, diff
+
+
+def _mixture_terms_fwd(u, e, gate, e_max, gx, gy, gz, official):
+  vox = _FOLDED_VOX
+  mu = jnp.max(u, axis=vox, keepdims=True)
+  su = jnp.sum(jnp.exp(u - mu), axis=vox, keepdims=True)
+  se = jnp.sum(jnp.exp(e - e_max), axis=vox, keepdims=True)
+  eu, ee, _, _, diff = _mixture_parts(u, e, gate, e_max, gx, gy, gz, mu, su, se)
+  pu, pe = eu / su, ee / se
+  sq = jnp.sum(diff * diff, axis=vox, keepdims=True)
+  ab = jnp.sum(jnp.abs(diff), axis=vox, keepdims=True) if official else jnp.zeros_like(sq)
+  # sums of p_u and p_e against (p - T), its sign and each index: the backward's sum(p_* dp)
+  moments = [diff] + ([jnp.sign(diff)] if official else []) + [_vox_index(u, vox, a) for a in range(3)]
+  mu_sums = tuple(jnp.sum(pu * v, axis=vox, keepdims=True) for v in moments)
+  me_sums = tuple(jnp.sum(pe * v, axis=vox, keepdims=True) for v in moments)
+  coords = tuple((1.0 - gate) * cu + gate * ce for cu, ce in zip(mu_sums[-3:], me_sums[-3:]))
+  return (sq, ab, coords), (u, e, gate, e_max, gx, gy, gz, mu, su, se, mu_sums, me_sums)
+
+
+def _mixture_terms_bwd(official, res, cts):
+  u, e, gate, e_max, gx, gy, gz, mu, su, se, mu_sums, me_sums = res
+  g_sq, g_ab, g_coords = cts
+  vox = _FOLDED_VOX
+  eu, ee, wu, we, diff = _mixture_parts(u, e, gate, e_max, gx, gy, gz, mu, su, se)
+  d_rec = 2.0 * g_sq * diff
+  weights = [2.0 * g_sq] + ([g_ab] if official else []) + list(g_coords)
+  if official:
+    d_rec = d_rec + g_ab * jnp.sign(diff)
+  dp = d_rec
+  for a in range(3):
+    dp = dp + g_coords[a] * _vox_index(u, vox, a)
+  s_u = sum(w * m for w, m in zip(weights, mu_sums))  # = sum(p_u dp)
+  s_e = sum(w * m for w, m in zip(weights, me_sums))
+  du = wu * eu * (dp - s_u)
+  de = we * ee * (dp - s_e)
+  return (du, de, _unbroadcast(s_e - s_u, gate.shape), jnp.zeros_like(e_max),
+          _unbroadcast(-d_rec * gy * gz, gx.shape), _unbroadcast(-d_rec * gx * gz, gy.shape),
+          _unbroadcast(-d_rec * gx * gy, gz.shape))
+
+
+_mixture_terms.defvjp(_mixture_terms_fwd, _mixture_terms_bwd)
 
 
 # -- total ---------------------------------------------------------------------------

@@ -1,9 +1,16 @@
-"""Training throughput: `python -m experiments.benchmark train [--scales=tiny,small] [--steps=3]`.
+"""Training throughput: `python -m experiments.benchmark train [--scales=tiny,small] [--steps=3]
+[--reference=mixture-logits [--rounds=4]]`.
 
 For each scale, a fresh worker process builds the `unified:<scale>` config on the synthetic
 data, compiles the jitted train step (state donated, batch sharded over all devices) and
 times `--steps` steps after one warm-up step. Prints samples/s (data loading included and
 excluded) and the peak resident-memory growth of the worker.
+
+`--reference=mixture-logits`: the worker compiles the step twice, ours and the step with the
+jointwise skip's mixture scored through the blend's logits (`train.step.mixture_as_logits`, the
+form before `losses.fused_mixture_terms`), and times `--rounds` rounds of `--steps` steps of each,
+alternating, on one batch (a phase of the machine slows both alike). Prints both medians, the
+ratio reference / ours and the two first steps' losses (the same to float rounding).
 """
 from __future__ import annotations
 
@@ -54,15 +61,75 @@ def _worker(scale: str, steps: int) -> dict:
           "device": str(jax.devices()[0].platform), "num_devices": jax.device_count()}
 
 
+def _reference_worker(scale: str, steps: int, rounds: int) -> dict:
+  import jax
+  import numpy as np
+  from experiments.configs import base
+  from uniinter_jax.run import Setup, create_state
+  from uniinter_jax.run import data as data_lib
+  from uniinter_jax.train import make_train_step
+  from uniinter_jax.train import sharding
+  from uniinter_jax.train import step as step_lib
+  config = base.get_config("unified", scale)
+  setup = Setup.from_config(config)
+  mesh = sharding.make_mesh()
+  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
+  loader, _ = data_lib.make_loader(config, batch_size=int(config.train.batch_size))
+  batch = sharding.host_batch_to_global(next(loader), mesh)
+  progs = {}
+  for name, ctx in (("ours", None), ("reference", step_lib.mixture_as_logits)):
+    state = jax.jit(lambda: create_state(setup, 0), out_shardings=rep)()
+    fn = jax.jit(make_train_step(setup), in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+    t0 = time.perf_counter()
+    if ctx is None:
+      compiled = fn.lower(state, batch).compile()
+    else:
+      with ctx():
+        compiled = fn.lower(state, batch).compile()
+    compile_s = time.perf_counter() - t0
+    state, m = compiled(state, batch)
+    progs[name] = {"state": state, "compiled": compiled, "compile_s": compile_s, "loss": float(m["loss"])}
+  times = {name: [] for name in progs}
+  for _ in range(rounds):
+    for name, p in progs.items():
+      for _ in range(steps):
+        t0 = time.perf_counter()
+        p["state"], m = p["compiled"](p["state"], batch)
+        jax.block_until_ready(m)
+        times[name].append(time.perf_counter() - t0)
+  med = {name: float(np.median(v)) for name, v in times.items()}
+  return {"scale": scale, "batch": int(config.train.batch_size), "times_s": times, "median_s": med,
+          "compile_s": {n: p["compile_s"] for n, p in progs.items()}, "loss": {n: p["loss"] for n, p in progs.items()},
+          "ratio": med["reference"] / med["ours"]}
+
+
 def main(argv: list[str]) -> int:
   p = _cli.ArgumentParser(prog="python -m experiments.benchmark train", description=__doc__.strip(),
     epilog="Examples:\n  python -m experiments.benchmark train\n  python -m experiments.benchmark train --scales=tiny --steps=5\n")
   p.add_argument("--scales", default="tiny,small", type=_cli.scale_list)
   p.add_argument("--steps", type=_cli.positive_int, default=3)
+  p.add_argument("--reference", default="none", choices=("none", "mixture-logits"),
+                 help="time the step against a reference step in the same worker (see above)")
+  p.add_argument("--rounds", type=_cli.positive_int, default=4, help="with --reference: alternating rounds")
   p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
   a = p.parse_args(argv)
   if a.worker:
-    print(json.dumps(_worker(a.worker, a.steps)))
+    if a.reference == "none":
+      print(json.dumps(_worker(a.worker, a.steps)))
+    else:
+      print(json.dumps(_reference_worker(a.worker, a.steps, a.rounds)))
+    return 0
+  if a.reference != "none":
+    print(f"# the training step against --reference={a.reference}, {_measure.cpu_model()}")
+    print("| scale | batch | program | compile | step median | min | first step's loss |")
+    print("|---|---|---|---|---|---|---|")
+    for scale in a.scales.split(","):
+      r = _measure.run_worker("experiments.benchmarks.train", ["--worker", scale, "--steps", str(a.steps),
+                                                               "--reference", a.reference, "--rounds", str(a.rounds)])
+      for name in ("ours", "reference"):
+        print(f"| {scale} | {r['batch']} | {name} | {r['compile_s'][name]:.1f} s | {r['median_s'][name]:.3f} s | "
+              f"{min(r['times_s'][name]):.3f} s | {r['loss'][name]:.7g} |")
+      print(f"{scale}: reference / ours {r['ratio']:.3f}x", flush=True)
     return 0
   print("| scale | batch | device | train samples/s | with data loading | step | compile + first step | peak memory |")
   print("| --- | --- | --- | --- | --- | --- | --- | --- |")

@@ -39,6 +39,8 @@ logits f32[B, X, Y, Z, C] as well, -> the blended logits f32[B, X, Y, Z, C] (`bl
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -137,6 +139,19 @@ def mixture_probabilities(unet_logits: jax.Array, evidence: jax.Array, gate: jax
   return wu * pu + we * pe
 
 
+class MixtureParts(NamedTuple):
+  """The 'mixture' blend before it is formed: p = (1 - gate) softmax(unet_logits) +
+  gate softmax(evidence) per channel (`losses.fused_mixture_terms` takes them).
+
+  unet_logits, evidence: f32[B, X, Y, Z, C]; gate, evidence_max (the evidence's max over the
+  voxels, no gradient): f32[B, 1, 1, 1, C].
+  """
+  unet_logits: jax.Array
+  evidence: jax.Array
+  gate: jax.Array
+  evidence_max: jax.Array
+
+
 class JointwiseSkip(nn.Module):
   """See the module docstring.
 
@@ -150,12 +165,16 @@ class JointwiseSkip(nn.Module):
 
   @nn.compact
   def __call__(self, x: jax.Array, t: jax.Array, unet_logits: jax.Array | None = None, *,
-               probabilities: bool = False):
+               probabilities: bool = False, mixture_parts: bool = False):
     """(skip logits gate * evidence, U-Net weight 1 - gate), or, with `unet_logits`
     (f32[B, X, Y, Z, C]), the blended logits f32[B, X, Y, Z, C]; with `probabilities=True` as
-    well, their softmax over the voxels (`mixture_probabilities` for the 'mixture' blend)."""
-    if probabilities and unet_logits is None:
-      raise ValueError("JointwiseSkip: probabilities=True needs unet_logits")
+    well, their softmax over the voxels (`mixture_probabilities` for the 'mixture' blend);
+    with `mixture_parts=True` instead, the 'mixture' blend's `MixtureParts`."""
+    if (probabilities or mixture_parts) and unet_logits is None:
+      raise ValueError("JointwiseSkip: probabilities=True and mixture_parts=True need unet_logits")
+    if mixture_parts and (probabilities or self.blend != "mixture"):
+      raise ValueError("JointwiseSkip: mixture_parts=True needs blend='mixture' and probabilities=False, "
+                       f"got blend={self.blend!r}, probabilities={probabilities}")
     x = x.astype(jnp.promote_types(x.dtype, jnp.float32))
     taps = tuple(self.param(f"taps_{a}", _delta(self.kernel), (self.kernel,)) for a in "xyz")
     z = separable_filter(x, taps)
@@ -175,6 +194,8 @@ class JointwiseSkip(nn.Module):
       return jnp.maximum(jnp.where(v > KAPPA, core, log_floor), log_floor)
 
     evidence = evidence_of(z)
+    if mixture_parts:
+      return MixtureParts(unet_logits, evidence, gate, jax.lax.stop_gradient(evidence_of(z_max)))
     if probabilities and self.blend == "mixture":
       # the evidence rises with z (g > 0), so its max is the peak's: no pass over the volume
       return mixture_probabilities(unet_logits, evidence, gate, evidence_of(z_max))

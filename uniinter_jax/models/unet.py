@@ -13,8 +13,11 @@
                                 the folded layout f32[B, X, Y, Z, T*K] (`fold_motion`; no
                                 transposes): the logits (what the fused training step and
                                 `losses.fused_heatmap_terms` use) or the probabilities (what
-                                the sampler uses). `softmax_only=True`: the caller uses only
-                                the softmax over the voxels, so the logits may differ from the
+                                the sampler uses), or with `mixture_parts=True` (the jointwise
+                                skip's 'mixture' blend) its `models.skip.MixtureParts`, what
+                                `losses.fused_mixture_terms` takes. `softmax_only=True`: the
+                                caller uses only the softmax over the voxels, so the logits
+                                may differ from the
                                 true ones by a constant per (t, k): out_conv's bias is then not
                                 added (matmul convs), nor is it for the probabilities at
                                 train=False.
@@ -99,8 +102,14 @@ class Denoiser(nn.Module):
   @nn.compact
   def __call__(self, x_t: jax.Array, t: jax.Array, uiv: jax.Array, text: jax.Array, *,
                train: bool, return_logits: bool = False, channels_last: bool = False,
-               softmax_only: bool = False) -> jax.Array:
+               softmax_only: bool = False, mixture_parts: bool = False):
     cfg = self.config
+    if mixture_parts and not (return_logits and channels_last and cfg.representation == "heatmap"
+                              and cfg.input_skip == "jointwise" and cfg.input_skip_blend == "mixture"):
+      raise ValueError("Denoiser: mixture_parts=True needs return_logits=True, channels_last=True and the "
+                       "jointwise skip's 'mixture' blend, got "
+                       f"return_logits={return_logits}, channels_last={channels_last}, "
+                       f"input_skip={cfg.input_skip!r}, input_skip_blend={cfg.input_skip_blend!r}")
     if channels_last and cfg.representation != "heatmap":
       raise ValueError(f"Denoiser: channels_last=True needs representation='heatmap', got {cfg.representation!r}")
     if softmax_only and cfg.representation != "heatmap":
@@ -124,7 +133,9 @@ class Denoiser(nn.Module):
       if cfg.input_skip == "jointwise":
         # with probabilities asked for, the skip returns the blend's distribution directly
         out = JointwiseSkip(cfg.input_skip_kernel, cfg.input_skip_blend, name="input_skip")(
-            x_folded, t, out, probabilities=not return_logits)
+            x_folded, t, out, probabilities=not return_logits, mixture_parts=mixture_parts)
+        if mixture_parts:
+          return out
       elif not return_logits:
         out = jax.nn.softmax(out, axis=(1, 2, 3))
       if channels_last:

@@ -18,6 +18,7 @@ update whether it runs as one jit program, sharded over devices, or split under
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Callable
 
@@ -136,21 +137,47 @@ def _mean_loss(sample_loss, terms, pred_joints, joints, mask):
   return jnp.mean(sample_loss), metrics
 
 
+_MIXTURE_AS_LOGITS = False
+
+
+@contextlib.contextmanager
+def mixture_as_logits():
+  """A context in which the fused heatmap loss scores the jointwise skip's 'mixture' blend
+  through the blend's logits (two log-softmaxes and a logaddexp, then
+  `losses.fused_heatmap_terms`' own softmax) instead of from its parts
+  (`losses.fused_mixture_terms`): the reference that `experiments.benchmark train
+  --reference=mixture-logits` times. The same loss and gradients to float rounding. It applies
+  to what is traced inside it; a program traced before keeps its form."""
+  global _MIXTURE_AS_LOGITS
+  previous, _MIXTURE_AS_LOGITS = _MIXTURE_AS_LOGITS, True
+  try:
+    yield
+  finally:
+    _MIXTURE_AS_LOGITS = previous
+
+
 def fused_heatmap_loss(params, setup: Setup, inputs: dict, text, key, ids, *, train: bool = True):
   """The heatmap loss without dense volumes (`LossConfig.fused`): x_t is formed block by block
   in the denoiser's folded layout [B, X, Y, Z, T*K] from the target's 1-D factors and
   RngBitGenerator or counter-hash noise (`fused_x_t`, `setup.noise_rng`; other draws than
   the dense path's, the same distribution), and the terms read the channels-last logits
-  (`losses.fused_heatmap_terms`)."""
+  (`losses.fused_heatmap_terms`), or with the jointwise skip's 'mixture' blend the blend's
+  parts (`losses.fused_mixture_terms`: the mixture is never formed as logits)."""
   grid, joints, mask = setup.grid, inputs["joints"], inputs["mask"]
   factors = heatmap.gaussian_factors(joints, grid, setup.sigma, eps=setup.heatmap_eps)
   t, key_data, u_uiv, u_text = scalar_draws(key, ids, setup.schedule.num_steps, None, True)
   x_t = fused_x_t(setup.schedule, factors, t, key_data, setup.target_scale, setup.noise_rng)
   uiv, text = _conditions(setup, inputs["uiv"], text, u_uiv, u_text)
-  logits = Denoiser(setup.model).apply(params, x_t, t, uiv, text, train=train, rngs=_dropout_rngs(setup, key, train),
-                                       return_logits=True, channels_last=True)
-  rec, pred_joints = losses.fused_heatmap_terms(logits, factors, grid, mask=mask, variant=setup.loss.variant,
-                                                channels_last=True, rec_norm=setup.loss.rec_norm)
+  mixture = (setup.model.input_skip == "jointwise" and setup.model.input_skip_blend == "mixture"
+             and not _MIXTURE_AS_LOGITS)
+  out = Denoiser(setup.model).apply(params, x_t, t, uiv, text, train=train, rngs=_dropout_rngs(setup, key, train),
+                                    return_logits=True, channels_last=True, mixture_parts=mixture)
+  if mixture:
+    rec, pred_joints = losses.fused_mixture_terms(*out, factors, grid, mask=mask, variant=setup.loss.variant,
+                                                  rec_norm=setup.loss.rec_norm)
+  else:
+    rec, pred_joints = losses.fused_heatmap_terms(out, factors, grid, mask=mask, variant=setup.loss.variant,
+                                                  channels_last=True, rec_norm=setup.loss.rec_norm)
   sample_loss, terms = jax.vmap(
       lambda pj, tj, m, r: losses.total(pj, tj, grid, mask=m, config=setup.loss, rec=r))(
           pred_joints, joints, mask, rec)
