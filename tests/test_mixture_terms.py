@@ -102,6 +102,8 @@ def test_the_skip_returns_the_mixture_parts_of_its_blend():
   np.testing.assert_allclose(mixed, blended, rtol=1e-5, atol=1e-8)
   with pytest.raises(ValueError, match=r"mixture_parts=True needs blend='mixture'.*got blend='logits'"):
     JointwiseSkip(3, "logits").apply(params, x, t, u, mixture_parts=True)
+  with pytest.raises(ValueError, match=r"JointwiseSkip: mixture_parts=True needs unet_logits"):
+    mod.apply(params, x, t, mixture_parts=True)
 
 
 def test_the_denoiser_refuses_mixture_parts_without_the_mixture_blend():

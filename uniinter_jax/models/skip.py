@@ -171,7 +171,8 @@ class JointwiseSkip(nn.Module):
     well, their softmax over the voxels (`mixture_probabilities` for the 'mixture' blend);
     with `mixture_parts=True` instead, the 'mixture' blend's `MixtureParts`."""
     if (probabilities or mixture_parts) and unet_logits is None:
-      raise ValueError("JointwiseSkip: probabilities=True and mixture_parts=True need unet_logits")
+      flag = "probabilities" if probabilities else "mixture_parts"
+      raise ValueError(f"JointwiseSkip: {flag}=True needs unet_logits")
     if mixture_parts and (probabilities or self.blend != "mixture"):
       raise ValueError("JointwiseSkip: mixture_parts=True needs blend='mixture' and probabilities=False, "
                        f"got blend={self.blend!r}, probabilities={probabilities}")
