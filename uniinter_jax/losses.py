@@ -488,14 +488,14 @@ def _mixture_terms_fwd(u, e, gate, e_max, gx, gy, gz, official):
   ab = jnp.sum(jnp.abs(diff), axis=vox, keepdims=True) if official else jnp.zeros_like(sq)
   # sums of p_u and p_e against (p - T), its sign and each index: the backward's sum(p_* dp)
   moments = [diff] + ([jnp.sign(diff)] if official else []) + [_vox_index(u, vox, a) for a in range(3)]
-  mu_sums = tuple(jnp.sum(pu * v, axis=vox, keepdims=True) for v in moments)
-  me_sums = tuple(jnp.sum(pe * v, axis=vox, keepdims=True) for v in moments)
-  coords = tuple((1.0 - gate) * cu + gate * ce for cu, ce in zip(mu_sums[-3:], me_sums[-3:]))
-  return (sq, ab, coords), (u, e, gate, e_max, gx, gy, gz, mu, su, se, mu_sums, me_sums)
+  sums_u = tuple(jnp.sum(pu * v, axis=vox, keepdims=True) for v in moments)
+  sums_e = tuple(jnp.sum(pe * v, axis=vox, keepdims=True) for v in moments)
+  coords = tuple((1.0 - gate) * cu + gate * ce for cu, ce in zip(sums_u[-3:], sums_e[-3:]))
+  return (sq, ab, coords), (u, e, gate, e_max, gx, gy, gz, mu, su, se, sums_u, sums_e)
 
 
 def _mixture_terms_bwd(official, res, cts):
-  u, e, gate, e_max, gx, gy, gz, mu, su, se, mu_sums, me_sums = res
+  u, e, gate, e_max, gx, gy, gz, mu, su, se, sums_u, sums_e = res
   g_sq, g_ab, g_coords = cts
   vox = _FOLDED_VOX
   eu, ee, wu, we, diff = _mixture_parts(u, e, gate, e_max, gx, gy, gz, mu, su, se)
@@ -506,8 +506,8 @@ def _mixture_terms_bwd(official, res, cts):
   dp = d_rec
   for a in range(3):
     dp = dp + g_coords[a] * _vox_index(u, vox, a)
-  s_u = sum(w * m for w, m in zip(weights, mu_sums))  # = sum(p_u dp)
-  s_e = sum(w * m for w, m in zip(weights, me_sums))
+  s_u = sum(w * m for w, m in zip(weights, sums_u))  # = sum(p_u dp)
+  s_e = sum(w * m for w, m in zip(weights, sums_e))
   du = wu * eu * (dp - s_u)
   de = we * ee * (dp - s_e)
   return (du, de, _unbroadcast(s_e - s_u, gate.shape), jnp.zeros_like(e_max),

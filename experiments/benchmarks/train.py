@@ -23,22 +23,33 @@ from experiments import _cli
 from experiments.benchmarks import _measure
 
 
-def _worker(scale: str, steps: int) -> dict:
+def _programs(scale: str):
+  """(config, mesh, loader, new_state, new_step) of the `unified:<scale>` config: `new_state()`
+  the initial state, replicated; `new_step()` the jitted train step, batch sharded, state donated."""
   import jax
   from experiments.configs import base
   from uniinter_jax.run import Setup, create_state
-  from uniinter_jax.train import make_train_step
   from uniinter_jax.run import data as data_lib
+  from uniinter_jax.train import make_train_step
   from uniinter_jax.train import sharding
-  _measure.reset_peak()
-  rss0 = _measure.status_kib("VmRSS")
   config = base.get_config("unified", scale)
   setup = Setup.from_config(config)
   mesh = sharding.make_mesh()
   rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
   loader, _ = data_lib.make_loader(config, batch_size=int(config.train.batch_size))
-  state = jax.jit(lambda: create_state(setup, 0), out_shardings=rep)()
-  step = jax.jit(make_train_step(setup), in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+  new_state = lambda: jax.jit(lambda: create_state(setup, 0), out_shardings=rep)()  # noqa: E731
+  new_step = lambda: jax.jit(make_train_step(setup), in_shardings=(rep, bsh), out_shardings=(rep, rep),  # noqa: E731
+                             donate_argnums=0)
+  return config, mesh, loader, new_state, new_step
+
+
+def _worker(scale: str, steps: int) -> dict:
+  import jax
+  from uniinter_jax.train import sharding
+  _measure.reset_peak()
+  rss0 = _measure.status_kib("VmRSS")
+  config, mesh, loader, new_state, new_step = _programs(scale)
+  state, step = new_state(), new_step()
   t0 = time.perf_counter()
   state, m = step(state, sharding.host_batch_to_global(next(loader), mesh))
   jax.block_until_ready(m)
@@ -62,30 +73,20 @@ def _worker(scale: str, steps: int) -> dict:
 
 
 def _reference_worker(scale: str, steps: int, rounds: int) -> dict:
+  import contextlib
+
   import jax
   import numpy as np
-  from experiments.configs import base
-  from uniinter_jax.run import Setup, create_state
-  from uniinter_jax.run import data as data_lib
-  from uniinter_jax.train import make_train_step
   from uniinter_jax.train import sharding
   from uniinter_jax.train import step as step_lib
-  config = base.get_config("unified", scale)
-  setup = Setup.from_config(config)
-  mesh = sharding.make_mesh()
-  rep, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
-  loader, _ = data_lib.make_loader(config, batch_size=int(config.train.batch_size))
+  config, mesh, loader, new_state, new_step = _programs(scale)
   batch = sharding.host_batch_to_global(next(loader), mesh)
   progs = {}
-  for name, ctx in (("ours", None), ("reference", step_lib.mixture_as_logits)):
-    state = jax.jit(lambda: create_state(setup, 0), out_shardings=rep)()
-    fn = jax.jit(make_train_step(setup), in_shardings=(rep, bsh), out_shardings=(rep, rep), donate_argnums=0)
+  for name, ctx in (("ours", contextlib.nullcontext), ("reference", step_lib.mixture_as_logits)):
+    state, fn = new_state(), new_step()
     t0 = time.perf_counter()
-    if ctx is None:
+    with ctx():
       compiled = fn.lower(state, batch).compile()
-    else:
-      with ctx():
-        compiled = fn.lower(state, batch).compile()
     compile_s = time.perf_counter() - t0
     state, m = compiled(state, batch)
     progs[name] = {"state": state, "compiled": compiled, "compile_s": compile_s, "loss": float(m["loss"])}

@@ -17,10 +17,9 @@
                                 skip's 'mixture' blend) its `models.skip.MixtureParts`, what
                                 `losses.fused_mixture_terms` takes. `softmax_only=True`: the
                                 caller uses only the softmax over the voxels, so the logits
-                                may differ from the
-                                true ones by a constant per (t, k): out_conv's bias is then not
-                                added (matmul convs), nor is it for the probabilities at
-                                train=False.
+                                may differ from the true ones by a constant per (t, k):
+                                out_conv's bias is then not added (matmul convs), nor is it
+                                for the probabilities at train=False.
   regression representation ("w/o space dist" ablation):
     x_t  f32[B, T, K, 3]        noisy joint coordinates (diffusion units)
     ->   f32[B, T, K, 3]        predicted clean coordinates (same units).
