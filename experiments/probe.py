@@ -166,7 +166,8 @@ def _probe_checkpoint(gen, workdir: str, key, sampler: tuple[int, float]) -> dic
     p = row["probe"]
     first = [round(c["fractions"][0], 2) for c in p["per_condition"]]
     line = (f"{os.path.basename(workdir)} step {gen.step} {task}: modes {np.round(p['fractions'], 2).tolist()} "
-            f"(min {p['min_fraction']:.2f}; {p['modes'][0]} per condition {first}), diversity "
+            f"(min {p['min_fraction']:.2f}, 95 % interval {_interval(p)}; {p['modes'][0]} per condition {first}), "
+            f"diversity "
             f"{p['sample_diversity_cm']:.1f} cm vs data {p['data_diversity_cm']:.1f}")
     for t in (1, 10):
       if t in row.get("teacher_forced", {}):
@@ -230,11 +231,17 @@ def markdown(results: list[dict]) -> str:
   return "\n".join(lines)
 
 
+def _interval(p: dict) -> str:
+  lo, hi = p["min_fraction_interval"]
+  return f"{lo:.2f}-{hi:.2f}"
+
+
 def _probe_line(p: dict) -> str:
   per = ", ".join(f"{c['fractions'][0]:.2f}" for c in p["per_condition"])
   return (f"probe modes {p['modes']} (data {p['probs']}; {p['split']} split, {p['num_conditions']} "
           f"conditions; DDIM {p['num_steps']} steps, {p['spacing']}, eta {p['eta']:g}): fractions "
-          f"{[round(f, 2) for f in p['fractions']]}, min over conditions {p['min_fraction']:.2f}; "
+          f"{[round(f, 2) for f in p['fractions']]}, min over conditions {p['min_fraction']:.2f} (95 % interval "
+          f"{_interval(p)}); "
           f"{p['modes'][0]} per condition {per}; nearest mode {p['nearest_mode_cm']:.1f} cm; diversity "
           f"{p['sample_diversity_cm']:.1f} cm (data {p['data_diversity_cm']:.1f} cm)")
 

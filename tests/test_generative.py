@@ -441,6 +441,31 @@ def test_mode_coverage_counts_modes_and_distances():
     probes.mode_coverage("hsi", samples[0], modes)
 
 
+@pytest.mark.parametrize("k,n", [(3, 20), (10, 20), (23, 80), (1, 7)])
+def test_binomial_interval_bounds_are_where_the_score_test_turns(k, n):
+  """Each bound p solves (k/n - p)^2 = z^2 p (1 - p) / n (z of 95 %), and the interval holds k/n."""
+  lo, hi = probes.binomial_interval(k, n)
+  z, f = 1.959963984540054, k / n
+  assert lo < f < hi
+  for p in (lo, hi):
+    np.testing.assert_allclose((f - p) ** 2, z * z * p * (1 - p) / n, rtol=1e-9)
+  np.testing.assert_allclose(probes.binomial_interval(3, 20), (0.0524, 0.3604), atol=5e-5)
+  wider = probes.binomial_interval(k, n, confidence=0.99)
+  assert wider[0] < lo and wider[1] > hi
+
+
+def test_binomial_interval_edges_and_errors():
+  lo, hi = probes.binomial_interval(0, 20)
+  assert lo == 0.0 and 0.1 < hi < 0.2  # 0 of 20 does not exclude a rare mode
+  lo, hi = probes.binomial_interval(20, 20)
+  assert 0.8 < lo < 0.9 and hi == 1.0
+  for args, name in (((21, 20), "successes"), ((-1, 20), "successes"), ((1, 0), "trials"), ((0.5, 20), "successes")):
+    with pytest.raises(ValueError, match=name):
+      probes.binomial_interval(*args)
+  with pytest.raises(ValueError, match="confidence"):
+    probes.binomial_interval(1, 2, confidence=1.0)
+
+
 def test_noise_sensitivity_separates_denoisers_that_read_x_t():
   grid = Grid.like_paper(8)
   schedule = diffusion.make_schedule("cosine", 1000)

@@ -10,6 +10,7 @@ import pytest
 from helpers import save_untrained_run, tiny_run_config
 
 from experiments import probe
+from uniinter_jax.eval import probes
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +37,8 @@ def test_checkpoints_share_the_noise_and_differ_by_their_weights(workdir, tmp_pa
     assert "teacher_forced" not in row and "noise_sensitivity_cm" not in row
     (cond,) = row["probe"]["per_condition"]
     assert len(cond["fractions"]) == 2 and abs(sum(cond["fractions"]) - 1.0) < 1e-9
+    lo, hi = row["probe"]["min_fraction_interval"]  # of the rarer mode's count in 3 samples
+    assert (lo, hi) == pytest.approx(probes.binomial_interval(round(3 * row["probe"]["min_fraction"]), 3))
   p1, p2 = (r["tasks"]["hoi"]["probe"] for r in runs)
   assert p1["nearest_mode_cm"] != p2["nearest_mode_cm"]  # step 2's weights were used
   # step 2 alone: the same figures as step 2 after step 1 (same key, its own weights)

@@ -84,6 +84,8 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
 
   Returns {"modes": names, "probs": the data's probabilities, "fractions": mean over conditions
   of each mode's fraction, "min_fraction": the smallest fraction of any mode in any condition,
+  "min_fraction_interval": that fraction's 95 % Wilson interval (`probes.binomial_interval`:
+  (0.05, 0.36) for 3 of 20 samples, so one probe of 20 does not tell 0.15 from 0.30),
   "nearest_mode_cm": mean distance to the nearest ground-truth mode, "sample_diversity_cm":
   mean pairwise distance of a condition's samples, "data_diversity_cm": the same expectation
   for two independent ground-truth draws (sum_{i != j} p_i p_j d_ij), "per_condition": [...]}.
@@ -113,6 +115,8 @@ def probe_coverage(gen, task: str, *, num_conditions: int = 4, num_samples: int 
           "num_steps": int(num_steps), "eta": float(eta), "spacing": spacing,
           "fractions": fr.mean(0).tolist(),
           "min_fraction": float(fr.min()),
+          "min_fraction_interval": list(probes.binomial_interval(int(round(fr.min() * num_samples)),
+                                                                 int(num_samples))),
           "nearest_mode_cm": float(np.mean([p["nearest_mode_cm"] for p in per])),
           "sample_diversity_cm": float(np.mean([p["sample_diversity_cm"] for p in per])),
           "data_diversity_cm": float(np.mean([p["data_diversity_cm"] for p in per])),

@@ -1,6 +1,7 @@
 """Generative checks: which mode a motion is in (the synthetic probes), mode coverage, how
 much the denoiser's x0 prediction depends on x_t (noise sensitivity), and whether its error
-is smooth or frame-to-frame noise (temporal jitter).
+is smooth or frame-to-frame noise (temporal jitter); `binomial_interval` bounds a fraction of
+few samples.
 
 Mode rules (world metres, y up; `joints` f32[T, 22, 3] of the window that starts at the
 probe's first frame, `sample` the probe condition, `data.synthetic.PROBES` names the modes):
@@ -113,6 +114,26 @@ def mode_coverage(task: str, samples, modes: Sequence) -> dict:
   nearest = dist.min(axis=1)
   return {"fractions": fractions, "nearest_mode_cm": float(nearest.mean()), "nearest_mode_cm_each": nearest,
           "assigned": assigned}
+
+
+def binomial_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+  """The Wilson score interval of a binomial proportion: the p whose two-sided z-test at
+  `confidence` does not reject `successes` of `trials`, i.e. (successes / trials - p)^2 <=
+  z^2 p (1 - p) / trials. Within [0, 1], and not degenerate at 0 or `trials` successes (where
+  the normal approximation's p(1 - p) = 0 would be). A mode in 3 of 20 samples: (0.052, 0.360).
+  """
+  if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 1:
+    raise ValueError(f"trials: expected an integer >= 1, got {trials!r}")
+  if isinstance(successes, bool) or not isinstance(successes, (int, np.integer)) or not 0 <= successes <= trials:
+    raise ValueError(f"successes: expected an integer in [0, trials={trials}], got {successes!r}")
+  if not 0.0 < float(confidence) < 1.0:
+    raise ValueError(f"confidence: expected a value in (0, 1), got {confidence!r}")
+  from scipy.stats import norm
+  z = float(norm.ppf(0.5 + float(confidence) / 2.0))
+  n, f = float(trials), float(successes) / float(trials)
+  centre = (f + z * z / (2 * n)) / (1 + z * z / n)
+  half = z * np.sqrt(f * (1 - f) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+  return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def noise_sensitivity(predict_joints: Callable[[jax.Array, jax.Array], jax.Array], x0: jax.Array, t: int,
