@@ -287,30 +287,50 @@ def test_fused_x_t_equals_q_sample_of_the_draws(tiny_step_inputs, rng):
   assert abs(float(jnp.mean(noise))) < 0.01 and abs(float(jnp.std(noise)) - 1.0) < 0.01
 
 
-def test_the_step_scores_the_mixture_from_its_parts_as_the_blends_logits_would(tiny_step_inputs):
-  """The recipe's 'mixture' blend: the fused step scores it from its parts
-  (`losses.fused_mixture_terms`); under `step.mixture_as_logits`, the reference, through the
-  blend's logits. The same loss and gradient to float rounding (the bound of the micro-batch
-  test: sums of B * X * Y * Z terms), each through its own custom VJP."""
+@pytest.fixture(scope="module")
+def tiny_step_ours(tiny_step_inputs):
+  """The recipe's fused step's loss, gradient and loss jaxpr at one key (one compile, shared)."""
   from uniinter_jax.train import step
   setup, batch, params = tiny_step_inputs
   assert setup.model.input_skip == "jointwise" and setup.model.input_skip_blend == "mixture"
   fused = dataclasses.replace(setup, loss=dataclasses.replace(setup.loss, fused=True))
   key, ids = jax.random.key(5), jnp.arange(2, dtype=jnp.int32)
 
-  def f(p):
-    return step.loss_and_grads(p, fused, batch, key, ids, 1)
+  def run():
+    # a fresh function for each trace: jit and make_jaxpr cache a function's trace
+    (loss, _), grads = jax.jit(lambda p: step.loss_and_grads(p, fused, batch, key, ids, 1))(params)
+    return loss, grads, str(jax.make_jaxpr(lambda p: step.loss_fn(p, fused, batch, key, ids))(params))
 
-  # a fresh function for each trace: jit and make_jaxpr cache a function's trace
-  (loss, _), grads = jax.jit(lambda p: f(p))(params)
-  ours = str(jax.make_jaxpr(lambda p: step.loss_fn(p, fused, batch, key, ids))(params))
-  with step.mixture_as_logits():
-    (loss_ref, _), grads_ref = jax.jit(lambda p: f(p))(params)
-    reference = str(jax.make_jaxpr(lambda p: step.loss_fn(p, fused, batch, key, ids))(params))
+  return run, run()
+
+
+@pytest.mark.parametrize("reference", ["mixture_as_logits", "autodiff_filter"])
+def test_the_step_equals_its_references(tiny_step_inputs, tiny_step_ours, reference):
+  """The recipe's step against its two references, each the form before a custom VJP: the
+  'mixture' blend scored through its logits (`step.mixture_as_logits`; ours scores it from its
+  parts, `losses.fused_mixture_terms`) and the skip's separable filter differentiated by autodiff
+  (`skip.autodiff_filter`; ours forms the taps' gradient as Gram products). The same loss and
+  gradient to float rounding (the bound of the micro-batch test: sums of B * X * Y * Z terms),
+  the filter's three taps' gradients to that bound of their own norm too."""
+  from uniinter_jax.models import skip
+  from uniinter_jax.train import step
+  setup, batch, _ = tiny_step_inputs
+  run, (loss, grads, ours) = tiny_step_ours
+  with {"mixture_as_logits": step.mixture_as_logits, "autodiff_filter": skip.autodiff_filter}[reference]():
+    loss_ref, grads_ref, ref = run()
   bound = float(np.finfo(np.float32).eps) * int(batch["joints"].shape[0]) * int(np.prod(setup.model.grid_shape))
   np.testing.assert_allclose(loss, loss_ref, rtol=bound)
   scale = float(jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree_util.tree_leaves(grads_ref))))
-  for a, b in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(grads_ref)):
-    assert float(jnp.linalg.norm(jnp.ravel(a - b))) / scale < bound, a.shape
-  assert "_mixture_terms" in ours and "_softmax_terms" not in ours
-  assert "_softmax_terms" in reference and "_mixture_terms" not in reference
+  flat = dict(jax.tree_util.tree_leaves_with_path(grads))
+  taps = [p for p in flat if "taps_" in jax.tree_util.keystr(p)]
+  assert len(taps) == 3, list(flat)
+  for path, b in jax.tree_util.tree_leaves_with_path(grads_ref):
+    err = float(jnp.linalg.norm(jnp.ravel(flat[path] - b)))
+    assert err / scale < bound, jax.tree_util.keystr(path)
+    if path in taps:
+      assert err / float(jnp.linalg.norm(jnp.ravel(b))) < bound, jax.tree_util.keystr(path)
+  assert "_mixture_terms" in ours and "_softmax_terms" not in ours and "_separable_filter" in ours
+  if reference == "mixture_as_logits":
+    assert "_softmax_terms" in ref and "_mixture_terms" not in ref
+  else:
+    assert "_separable_filter" not in ref and "_mixture_terms" in ref

@@ -13,6 +13,7 @@ from uniinter_jax import Grid, diffusion, heatmap
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
 from uniinter_jax.models import Denoiser, ModelConfig, init_params
+from uniinter_jax.models import skip
 from uniinter_jax.models.skip import JointwiseSkip, blend, mixture_probabilities, separable_filter
 from uniinter_jax.models.unet import fold_motion
 
@@ -69,6 +70,32 @@ def test_separable_filter_equals_a_3d_convolution():
   np.testing.assert_allclose(separable_filter(x, taps), ref, atol=1e-5)
   with pytest.raises(ValueError, match="odd"):
     separable_filter(x, (jnp.ones(2),) * 3)
+  with pytest.raises(ValueError, match=r"x must be \[B, X, Y, Z, C\], got shape \(5, 6, 7, 3\)"):
+    separable_filter(x[0], taps)
+
+
+@pytest.mark.parametrize("k", [3, 5])
+def test_separable_filter_gradients_equal_autodiffs(k):
+  """The taps' Gram-form gradient (and x's) against autodiff of the same filter: uneven axes,
+  so a transposed axis or a diagonal taken the wrong way would show."""
+  rng = np.random.default_rng(1)
+  x = jnp.asarray(rng.normal(size=(2, 5, 6, 7, 3)).astype(np.float32))
+  ct = jnp.asarray(rng.normal(size=x.shape).astype(np.float32))
+  taps = tuple(jnp.asarray(rng.normal(size=k).astype(np.float32)) for _ in range(3))
+  f = lambda taps, x: jnp.sum(jnp.tanh(separable_filter(x, taps)) * ct)  # noqa: E731
+  ours = jax.grad(f, argnums=(0, 1))(taps, x)
+  with skip.autodiff_filter():
+    ref = jax.grad(lambda taps, x: jnp.sum(jnp.tanh(separable_filter(x, taps)) * ct), argnums=(0, 1))(taps, x)
+  # float32 sums of 630 products of unit-scale terms, in another order: rounding is ~1e-6 relative
+  for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(ref)):
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()))
+
+
+def test_separable_filter_check_grads(x64):
+  rng = np.random.default_rng(2)
+  x = jnp.asarray(rng.normal(size=(1, 4, 3, 5, 2)))
+  taps = tuple(jnp.asarray(rng.normal(size=3)) for _ in range(3))
+  check_grads(lambda x, *taps: separable_filter(x, taps), (x, *taps), order=1, modes=("rev",))
 
 
 def test_skip_reads_clean_joints_and_ignores_pure_noise():

@@ -1,5 +1,5 @@
 """Training throughput: `python -m experiments.benchmark train [--scales=tiny,small] [--steps=3]
-[--reference=mixture-logits [--rounds=4]]`.
+[--reference=mixture-logits|filter-autodiff [--rounds=4]]`.
 
 For each scale, a fresh worker process builds the `unified:<scale>` config on the synthetic
 data, compiles the jitted train step (state donated, batch sharded over all devices) and
@@ -11,6 +11,9 @@ jointwise skip's mixture scored through the blend's logits (`train.step.mixture_
 form before `losses.fused_mixture_terms`), and times `--rounds` rounds of `--steps` steps of each,
 alternating, on one batch (a phase of the machine slows both alike). Prints both medians, the
 ratio reference / ours and the two first steps' losses (the same to float rounding).
+`--reference=filter-autodiff` likewise, against the step with the skip's separable filter
+differentiated by autodiff (`models.skip.autodiff_filter`, the form before its Gram-form taps'
+gradient).
 """
 from __future__ import annotations
 
@@ -72,17 +75,22 @@ def _worker(scale: str, steps: int) -> dict:
           "device": str(jax.devices()[0].platform), "num_devices": jax.device_count()}
 
 
-def _reference_worker(scale: str, steps: int, rounds: int) -> dict:
+REFERENCES = ("mixture-logits", "filter-autodiff")
+
+
+def _reference_worker(scale: str, steps: int, rounds: int, reference: str) -> dict:
   import contextlib
 
   import jax
   import numpy as np
+  from uniinter_jax.models import skip
   from uniinter_jax.train import sharding
   from uniinter_jax.train import step as step_lib
+  contexts = {"mixture-logits": step_lib.mixture_as_logits, "filter-autodiff": skip.autodiff_filter}
   config, mesh, loader, new_state, new_step = _programs(scale)
   batch = sharding.host_batch_to_global(next(loader), mesh)
   progs = {}
-  for name, ctx in (("ours", contextlib.nullcontext), ("reference", step_lib.mixture_as_logits)):
+  for name, ctx in (("ours", contextlib.nullcontext), ("reference", contexts[reference])):
     state, fn = new_state(), new_step()
     t0 = time.perf_counter()
     with ctx():
@@ -109,7 +117,7 @@ def main(argv: list[str]) -> int:
     epilog="Examples:\n  python -m experiments.benchmark train\n  python -m experiments.benchmark train --scales=tiny --steps=5\n")
   p.add_argument("--scales", default="tiny,small", type=_cli.scale_list)
   p.add_argument("--steps", type=_cli.positive_int, default=3)
-  p.add_argument("--reference", default="none", choices=("none", "mixture-logits"),
+  p.add_argument("--reference", default="none", choices=("none",) + REFERENCES,
                  help="time the step against a reference step in the same worker (see above)")
   p.add_argument("--rounds", type=_cli.positive_int, default=4, help="with --reference: alternating rounds")
   p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -118,7 +126,7 @@ def main(argv: list[str]) -> int:
     if a.reference == "none":
       print(json.dumps(_worker(a.worker, a.steps)))
     else:
-      print(json.dumps(_reference_worker(a.worker, a.steps, a.rounds)))
+      print(json.dumps(_reference_worker(a.worker, a.steps, a.rounds, a.reference)))
     return 0
   if a.reference != "none":
     print(f"# the training step against --reference={a.reference}, {_measure.cpu_model()}")

@@ -39,6 +39,7 @@ logits f32[B, X, Y, Z, C] as well, -> the blended logits f32[B, X, Y, Z, C] (`bl
 """
 from __future__ import annotations
 
+import contextlib
 from typing import NamedTuple
 
 import flax.linen as nn
@@ -59,23 +60,97 @@ _FEATURES = 32
 def separable_filter(x: jax.Array, taps: tuple[jax.Array, jax.Array, jax.Array]) -> jax.Array:
   """Zero-padded 'same' correlation of every channel with the separable kernel wx (x) wy (x) wz.
 
+  Differentiable in both arguments. The taps' gradient is formed as one Gram product per axis
+  (`_tap_gradient`), not by autodiff's k shifted reductions of the volume: the tiny recipe's
+  training step faster (docs/benchmarks.md); `autodiff_filter` is the reference.
+
   Args:
     x: f32[B, X, Y, Z, C].
     taps: (w_x, w_y, w_z), each f32[k] with k odd (centre tap at k // 2).
   Returns:
     f32[B, X, Y, Z, C]: y[i, j, l] = sum_{a, b, c} w_x[a] w_y[b] w_z[c] x[i + a - k//2, ...].
   """
+  if x.ndim != 5:
+    raise ValueError(f"separable_filter: x must be [B, X, Y, Z, C], got shape {x.shape}")
+  for w in taps:
+    if w.ndim != 1 or w.shape[0] % 2 == 0:
+      raise ValueError(f"separable_filter: taps must be 1-D of odd length, got shape {w.shape}")
+  if _AUTODIFF_FILTER:
+    return _filter_stages(x, tuple(taps))[-1]
+  return _separable_filter(x, tuple(taps))
+
+
+_AUTODIFF_FILTER = False
+
+
+@contextlib.contextmanager
+def autodiff_filter():
+  """A context in which `separable_filter` traced inside it is differentiated by autodiff (the
+  taps' gradient as k shifted reductions per axis): the reference that `experiments.benchmark
+  train --reference=filter-autodiff` times. The same gradients to float rounding."""
+  global _AUTODIFF_FILTER
+  previous, _AUTODIFF_FILTER = _AUTODIFF_FILTER, True
+  try:
+    yield
+  finally:
+    _AUTODIFF_FILTER = previous
+
+
+def _correlate(x: jax.Array, w: jax.Array, axis: int) -> jax.Array:
+  """Zero-padded 'same' correlation of x with the 1-D taps w along `axis`."""
+  k = w.shape[0]
+  r = k // 2
+  pad = [(0, 0)] * x.ndim
+  pad[axis] = (r, r)
+  xp = jnp.pad(x, pad)
+  n = x.shape[axis]
+  return sum(w[a] * jax.lax.slice_in_dim(xp, a, a + n, axis=axis) for a in range(k))
+
+
+def _filter_stages(x: jax.Array, taps: tuple) -> list:
+  """[x, after w_x, after w_x and w_y, the filtered x]."""
+  stages = [x]
   for axis, w in zip((1, 2, 3), taps):
-    k = w.shape[0]
-    if k % 2 == 0:
-      raise ValueError(f"separable_filter: taps must have odd length, got {k}")
-    r = k // 2
-    pad = [(0, 0)] * x.ndim
-    pad[axis] = (r, r)
-    xp = jnp.pad(x, pad)
-    n = x.shape[axis]
-    x = sum(w[a] * jax.lax.slice_in_dim(xp, a, a + n, axis=axis) for a in range(k))
-  return x
+    stages.append(_correlate(stages[-1], w, axis))
+  return stages
+
+
+def _tap_gradient(g: jax.Array, u: jax.Array, axis: int, k: int) -> jax.Array:
+  """f[k]: d[a] = sum over every index of g[..., i, ...] u[..., i + a - k//2, ...] along `axis`
+  (zero outside the volume): the gradient of `_correlate(u, w, axis)`'s taps given its output's
+  cotangent g. Formed as the Gram matrix M[i, j] = sum g[.., i, ..] u[.., j, ..] (one batched
+  matrix product: the dimensions after `axis` contracted, those before it batched, so neither
+  operand is transposed), whose diagonals are the taps' sums."""
+  n = g.shape[axis]
+  batch = tuple(range(axis))
+  contract = tuple(range(axis + 1, g.ndim))
+  m = jax.lax.dot_general(g, u, ((contract, contract), (batch, batch)),
+                          precision=jax.lax.Precision.HIGHEST)
+  m = jnp.sum(m.reshape(-1, n, n), axis=0)
+  return jnp.stack([jnp.trace(m, offset=a - k // 2) for a in range(k)])
+
+
+@jax.custom_vjp
+def _separable_filter(x: jax.Array, taps: tuple) -> jax.Array:
+  return _filter_stages(x, taps)[-1]
+
+
+def _separable_filter_fwd(x, taps):
+  stages = _filter_stages(x, taps)
+  return stages[-1], (tuple(stages[:-1]), taps)
+
+
+def _separable_filter_bwd(res, g):
+  stages, taps = res
+  grads = [None, None, None]
+  for i in (2, 1, 0):
+    w = taps[i]
+    grads[i] = _tap_gradient(g, stages[i], i + 1, w.shape[0]).astype(w.dtype)
+    g = _correlate(g, w[::-1], i + 1)  # the transpose of a correlation: the flipped taps'
+  return g, tuple(grads)
+
+
+_separable_filter.defvjp(_separable_filter_fwd, _separable_filter_bwd)
 
 
 def _delta(k: int):
