@@ -167,8 +167,7 @@ def _probe_checkpoint(gen, workdir: str, key, sampler: tuple[int, float]) -> dic
     first = [round(c["fractions"][0], 2) for c in p["per_condition"]]
     line = (f"{os.path.basename(workdir)} step {gen.step} {task}: modes {np.round(p['fractions'], 2).tolist()} "
             f"(min {p['min_fraction']:.2f}, 95 % interval {_interval(p)}; {p['modes'][0]} per condition {first}), "
-            f"diversity "
-            f"{p['sample_diversity_cm']:.1f} cm vs data {p['data_diversity_cm']:.1f}")
+            f"diversity {p['sample_diversity_cm']:.1f} cm vs data {p['data_diversity_cm']:.1f}")
     for t in (1, 10):
       if t in row.get("teacher_forced", {}):
         line += f", teacher-forced t={t} {row['teacher_forced'][t]['voxels']:.3f} vox"

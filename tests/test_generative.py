@@ -72,6 +72,8 @@ def test_separable_filter_equals_a_3d_convolution():
     separable_filter(x, (jnp.ones(2),) * 3)
   with pytest.raises(ValueError, match=r"x must be \[B, X, Y, Z, C\], got shape \(5, 6, 7, 3\)"):
     separable_filter(x[0], taps)
+  with pytest.raises(ValueError, match=r"\(w_x, w_y, w_z\), got 2"):
+    separable_filter(x, taps[:2])
 
 
 @pytest.mark.parametrize("k", [3, 5])
@@ -86,7 +88,8 @@ def test_separable_filter_gradients_equal_autodiffs(k):
   ours = jax.grad(f, argnums=(0, 1))(taps, x)
   with skip.autodiff_filter():
     ref = jax.grad(lambda taps, x: jnp.sum(jnp.tanh(separable_filter(x, taps)) * ct), argnums=(0, 1))(taps, x)
-  # float32 sums of 630 products of unit-scale terms, in another order: rounding is ~1e-6 relative
+  # float32 sums of up to 1,260 unit-scale products in another order: rounding about sqrt(1260) eps
+  # = 4e-6 relative, eps * 1260 = 1.5e-4 of the terms' absolute sum at worst (the atol)
   for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(ref)):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()))
 

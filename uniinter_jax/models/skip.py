@@ -72,6 +72,8 @@ def separable_filter(x: jax.Array, taps: tuple[jax.Array, jax.Array, jax.Array])
   """
   if x.ndim != 5:
     raise ValueError(f"separable_filter: x must be [B, X, Y, Z, C], got shape {x.shape}")
+  if len(taps) != 3:
+    raise ValueError(f"separable_filter: taps must be (w_x, w_y, w_z), got {len(taps)} vectors")
   for w in taps:
     if w.ndim != 1 or w.shape[0] % 2 == 0:
       raise ValueError(f"separable_filter: taps must be 1-D of odd length, got shape {w.shape}")
