@@ -73,6 +73,7 @@ EVAL_NAME = re.compile(r"^eval_step(\d+)\.json$")
 COMPARED = ("split", "num_sequences", "windows", "num_samples", "repetitions", "num_steps", "eta", "spacing",
             "guidance", "seed")
 GT, MEAN = "ground truth", "mean motion"  # report.GT, report.MEAN (checked by the tests)
+DEFAULT_SEQUENCES = "2 per task, 16 for HHI"  # report.DEFAULT_SEQUENCES (checked by the tests)
 TASK_ORDER = ("hoi", "hhi", "hsi", "compound")
 
 
@@ -477,8 +478,10 @@ def markdown(table: dict) -> str:
       mark += " (resumed" + (", marked by --resumed" if "--resumed" in st["resumed_by"] else "") + ")"
     lines.append(f"- `{st['label']}`{mark}: " + "; ".join(seeds))
   g = "none" if s.get("guidance") is None else s.get("guidance")
-  seqs = "every sequence" if s.get("num_sequences") == 0 else f"{s.get('num_sequences')} sequences"
-  lines.append(f"- evaluated on split `{s.get('split')}`, {seqs} per task ({s.get('windows')} windows), "
+  n = s.get("num_sequences")
+  seqs = ("every sequence per task" if n == 0 else f"evaluate's default sequences ({DEFAULT_SEQUENCES})"
+          if n is None else f"{n} sequences per task")
+  lines.append(f"- evaluated on split `{s.get('split')}`, {seqs} ({s.get('windows')} windows), "
                f"{s.get('num_samples')} HOI samples, {s.get('repetitions')} repetitions, "
                f"DDIM {s.get('num_steps')} steps ({s.get('spacing', 'uniform')}), eta {s.get('eta')}, "
                f"guidance {g}, seed {s.get('seed')}")

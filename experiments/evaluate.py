@@ -15,7 +15,8 @@ Writes `<out>/<name>.md` and `<out>/<name>.json` (checkpoint, protocol, split, s
 counts, every figure) and prints the tables.
 
 The defaults are sized to print the table on a 2-core CPU in minutes after the README's
-tiny training (2 sequences per task, all their windows). The sampler is the run's
+tiny training: all the windows of 2 test sequences per task, and of 16 for HHI, whose FID
+needs every action class (`report.DEFAULT_SEQUENCES`). The sampler is the run's
 config.sampling unless --num_steps / --eta say otherwise: the tiny recipe's 5 DDIM steps at
 eta 1, the official and paper configs' 100 at eta 0. The paper's settings are
 `--num_steps=100 --eta=0 --num_samples=20` over the whole split (`--num_sequences=0`).
@@ -50,7 +51,8 @@ _TASKS = flags.DEFINE_list("tasks", [], "tasks to evaluate, comma-separated from
                            "data.include_compound); compound on a run that did not train on it is scored "
                            "zero-shot on the synthetic test split", flag_values=FLAGS)
 _SPLIT = flags.DEFINE_string("split", "test", "dataset split", flag_values=FLAGS)
-_SEQS = flags.DEFINE_integer("num_sequences", 2, "test sequences per task (0: the whole split)", flag_values=FLAGS)
+_SEQS = flags.DEFINE_integer("num_sequences", None, "test sequences of every task (0: the whole split; default: "
+                             "2 per task, 16 for HHI)", flag_values=FLAGS)
 _WINDOWS = flags.DEFINE_enum("windows", "sliding", ["sliding", "official"],
                              "evaluation windows: every T-frame window tiling a sequence, or the official start only", flag_values=FLAGS)
 _SAMPLES = flags.DEFINE_integer("num_samples", 20, "HOI: samples per window (OMOMO best-of; CHOIS repeats)", flag_values=FLAGS)

@@ -13,7 +13,7 @@ from uniinter_jax.train import logging as log_lib
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-SETTINGS = {"split": "test", "num_sequences": 2, "windows": "sliding", "num_samples": 20, "repetitions": 3,
+SETTINGS = {"split": "test", "num_sequences": None, "windows": "sliding", "num_samples": 20, "repetitions": 3,
             "num_steps": 10, "eta": 0.0, "spacing": "uniform", "guidance": None, "seed": 0, "chunk": 32}
 PROTOCOLS = {"hoi": ("omomo", "chois"), "hhi": ("regennet",), "hsi": ("trumans",)}
 METRIC = {"omomo": "mpjpe_cm", "chois": "mpjpe_cm", "regennet": "fid", "trumans": "goal_dist_cm"}
@@ -146,6 +146,7 @@ def test_seeds_show_their_mean_and_each_value(tmp_path, capsys):
   # the header names the seed count and each run with its own training seed
   head = next(line for line in md.splitlines() if line.startswith("- `unified`"))
   assert head.startswith("- `unified`, 2 seeds: ") and "training seed 0" in head and "training seed 1" in head
+  assert "- evaluated on split `test`, evaluate's default sequences (2 per task, 16 for HHI) (sliding" in md
 
 
 def test_reference_rows_come_from_the_first_run_with_the_task(tmp_path, capsys):
@@ -296,4 +297,6 @@ def test_parse_runs():
 def test_labels_match_the_report():
   from uniinter_jax.eval import report
   assert (ablate.GT, ablate.MEAN) == (report.GT, report.MEAN)
+  others = {n for task, n in report.DEFAULT_SEQUENCES.items() if task != "hhi"}
+  assert len(others) == 1 and ablate.DEFAULT_SEQUENCES == f"{others.pop()} per task, {report.DEFAULT_SEQUENCES['hhi']} for HHI"
   assert set(ablate.TASK_ORDER) == set(report.EVAL_TASKS)

@@ -185,12 +185,45 @@ def test_evaluate_runs_every_task_with_baselines(runs, tmp_path):
   hhi = res["tasks"]["hhi"]["protocols"]["regennet"]["rows"]
   assert hhi[report.MEAN]["diversity"] == pytest.approx(0, abs=1e-6)  # one motion for every window
   assert np.isfinite(hhi[labels[2]]["fid"]) and hhi[labels[2]]["repetitions"] == 2
+  from uniinter_jax.eval.evaluator import action_label
+  caption = report.task_samples(Generator.from_workdir(heat).config, "hhi", "test", 1)[0].text
+  assert res["tasks"]["hhi"]["action_classes"] == [action_label(caption)]
+  assert "action_classes" not in res["tasks"]["hoi"]
   assert os.path.isdir(res["evaluator"]["path"])
   md = report.markdown(res)
   for title in ("OMOMO", "CHOIS", "ReGenNet", "TRUMANS"):
     assert title in md
   assert md.count(f"| {report.GT} |") == 4 and md.count(f"| {report.MEAN} |") == 4
+  assert md.count(f"of 1 action classes ({action_label(caption)})") == 1  # the HHI table's header only
   json.dumps(res)  # JSON-able
+
+
+def test_each_task_has_its_default_number_of_test_sequences():
+  s = report.Settings()
+  assert s.num_sequences is None
+  assert {t: s.sequences_for(t) for t in report.EVAL_TASKS} == report.DEFAULT_SEQUENCES
+  assert report.DEFAULT_SEQUENCES["hhi"] == 16 and report.DEFAULT_SEQUENCES["hoi"] == 2
+  assert {t: report.Settings(num_sequences=4).sequences_for(t) for t in ("hoi", "hhi")} == {"hoi": 4, "hhi": 4}
+  assert report.Settings(num_sequences=0).sequences_for("hhi") == 0  # the whole split
+  with pytest.raises(ValueError, match=r"num_sequences: expected >= 0 \(0 = all\) or None .*got -1"):
+    report.Settings(num_sequences=-1)
+  with pytest.raises(ValueError, match="tasks: expected a subset of hoi, hhi, hsi, compound.*'hii'"):
+    s.sequences_for("hii")
+
+
+def test_the_default_hhi_test_windows_span_the_features_and_the_classes():
+  """FID and Diversity are statistics of a distribution: evaluate's default HHI test set has as
+  many windows as the evaluator has features, from four of the five HHI classes, where the
+  first 2 sequences are 8 windows of one class."""
+  from experiments.configs.base import get_config
+  from uniinter_jax.eval.evaluator import ACTION_TEMPLATES, EvaluatorConfig, action_label
+  config = get_config("unified", "tiny")
+  samples = report.task_samples(config, "hhi", "test", report.DEFAULT_SEQUENCES["hhi"])
+  windows = sum(len(pipeline.window_starts(s.num_frames, config.model.num_frames)) for s in samples)
+  assert windows >= EvaluatorConfig(num_frames=config.model.num_frames).embed_dim
+  classes = {action_label(s.text) for s in samples}
+  assert classes < {c for task, _, c in ACTION_TEMPLATES if task == "hhi"} and len(classes) == 4
+  assert len({action_label(s.text) for s in samples[:2]}) == 1
 
 
 def test_a_run_in_the_canonical_frame_is_scored_in_the_main_runs_frame(tmp_path, monkeypatch):

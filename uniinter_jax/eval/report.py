@@ -39,6 +39,12 @@ from uniinter_jax.run import data as data_lib
 GT, MEAN = "ground truth", "mean motion"
 WINDOW_MODES = ("sliding", "official")
 EVAL_TASKS = tuple(P.TASK_PROTOCOLS)
+# Test sequences per task when Settings.num_sequences is None. FID and Diversity are statistics
+# of a distribution: their covariance of the evaluator's 64 features needs about as many windows,
+# from more than one action class. The synthetic benchmark's first 2 HHI test sequences are 8
+# windows of one class ("wave"); its first 16 are 64 windows of four of the five HHI classes.
+# HOI and HSI score each window on its own.
+DEFAULT_SEQUENCES = {"hoi": 2, "hhi": 16, "hsi": 2, "compound": 2}
 
 # (key, column header, digits) per protocol, in table order.
 COLUMNS = {
@@ -68,13 +74,14 @@ PROTOCOL_TITLES = {
 class Settings:
   """What an evaluation draws.
 
-  num_sequences: test sequences per task (0: the whole split). windows: "sliding" (every
+  num_sequences: test sequences of every task (0: the whole split; None: `DEFAULT_SEQUENCES`,
+  2 per task and 16 for HHI). windows: "sliding" (every
   window of T frames tiling each sequence, `pipeline.window_starts`, as OMOMO evaluates
   long sequences) or "official" (the official start frame only). num_samples: HOI samples
   per window; repetitions: HHI / HSI samples per window (the protocol's seeds).
   """
   split: str = "test"
-  num_sequences: int = 2
+  num_sequences: int | None = None
   windows: str = "sliding"
   num_samples: int = 20
   repetitions: int = 3
@@ -89,14 +96,21 @@ class Settings:
     for f in ("num_samples", "repetitions", "num_steps", "chunk"):
       if int(getattr(self, f)) < 1:
         raise ValueError(f"{f}: expected >= 1, got {getattr(self, f)}")
-    if int(self.num_sequences) < 0:
-      raise ValueError(f"num_sequences: expected >= 0 (0 = all), got {self.num_sequences}")
+    if self.num_sequences is not None and int(self.num_sequences) < 0:
+      raise ValueError(f"num_sequences: expected >= 0 (0 = all) or None (DEFAULT_SEQUENCES), "
+                       f"got {self.num_sequences}")
     diffusion.check_spacing(self.spacing)
     if self.windows not in WINDOW_MODES:
       raise ValueError(f"windows: expected one of {WINDOW_MODES}, got {self.windows!r}")
 
   def samples_for(self, task: str) -> int:
     return int(self.num_samples) if task == "hoi" else int(self.repetitions)
+
+  def sequences_for(self, task: str) -> int:
+    """Test sequences of `task` (0: the whole split)."""
+    if self.num_sequences is None:
+      return DEFAULT_SEQUENCES[check_tasks([task])[0]]
+    return int(self.num_sequences)
 
 
 def check_tasks(tasks) -> list[str]:
@@ -272,7 +286,7 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
                            "report": jsonable(evaluator.report)}
 
   for task in tasks:
-    samples = task_samples(main.config, task, settings.split, settings.num_sequences)
+    samples = task_samples(main.config, task, settings.split, settings.sequences_for(task))
     batch = windows(main, samples, settings.windows)
     if task == "hsi" and not np.any(batch["is_last"]):
       # Goal Dist is where the sequence ends (TRUMANS); checked before any sampling
@@ -286,6 +300,9 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
              "protocols": {p: {"rows": {}, "wall_s": {}} for p in protos}}
     say(f"{task}: {len(samples)} {settings.split} sequences, {n} windows, {S} samples each, {', '.join(protos)}")
     labels = _labels(evaluator, batch["text"]) if task == "hhi" else None
+    if labels is not None:  # FID compares distributions: which classes the test windows hold
+      from uniinter_jax.eval.evaluator import action_label
+      entry["action_classes"] = sorted({action_label(t) for t in batch["text"]})
     train_batch = windows(main, task_samples(main.config, task, "train", 0), settings.windows)
     train_joints = np.asarray(train_batch["joints"])
     mean = train_joints.mean(axis=0)
@@ -347,8 +364,11 @@ def markdown(result: dict) -> str:
   for task, entry in result["tasks"].items():
     for p, block in entry["protocols"].items():
       title = PROTOCOL_TITLES[p].format(S=entry["samples_per_window"])
+      classes = ""
+      if "action_classes" in entry:
+        classes = f" of {len(entry['action_classes'])} action classes ({', '.join(entry['action_classes'])})"
       lines += ["", f"## {title}", "",
-                f"{entry['sequences']} {s['split']} sequences, {entry['windows']} windows ({s['windows']}), "
+                f"{entry['sequences']} {s['split']} sequences, {entry['windows']} windows ({s['windows']}){classes}, "
                 f"{entry['samples_per_window']} samples per window.", ""]
       cols = COLUMNS[p]
       lines.append("| row | " + " | ".join(c[1] for c in cols) + " | sampling (s) |")
