@@ -15,7 +15,7 @@ from uniinter_jax import skeleton as sk
 
 
 # Capsule radius (metres) of each bone (bone n - 1 ends at joint n).
-_BONE_RADIUS = np.array([
+BONE_RADIUS = np.array([
     0.09, 0.09, 0.11,  # pelvis -> hips, spine1
     0.075, 0.075, 0.11,  # thighs, spine2
     0.055, 0.055, 0.12,  # shins, spine3
@@ -44,16 +44,17 @@ def body_points(joints: np.ndarray, num_points: int, rng: np.random.Generator) -
   chi = np.asarray(sk.BONE_CHILDREN)
   a, b = j[:, par], j[:, chi]  # [T, 21, 3]
   length = np.linalg.norm(b[0] - a[0], axis=-1) + 1e-3
-  area = _BONE_RADIUS * (length + _BONE_RADIUS)
+  area = BONE_RADIUS * (length + BONE_RADIUS)
   bone = rng.choice(len(par), size=num_points, p=area / area.sum())
-  r = _BONE_RADIUS[bone]
+  r = BONE_RADIUS[bone]
   t = rng.uniform(-0.5, 0.5, num_points) * r / length[bone] + rng.uniform(0.0, 1.0, num_points)
   theta = rng.uniform(0.0, 2.0 * np.pi, num_points)
   head = bone == (sk.HEAD - 1)
   t[head] = rng.uniform(0.6, 1.6, head.sum())  # the head capsule reaches above the head joint
-  A, B = a[:, bone], b[:, bone]  # [T, N, 3]
-  u = B - A
-  u /= np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
+  # each bone's frame (u along it, e1 and e2 around it) per frame, then gathered per point: the
+  # same values as forming them per point, at 21 bones' cost instead of N points'
+  d = b - a  # [T, 21, 3]
+  u = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
   lat = j[:, sk.LEFT_HIP] - j[:, sk.RIGHT_HIP]
   lat /= np.linalg.norm(lat, axis=-1, keepdims=True)
   up = np.array([0.0, 1.0, 0.0])
@@ -64,8 +65,8 @@ def body_points(joints: np.ndarray, num_points: int, rng: np.random.Generator) -
   e1 = np.where(n1 > 0.2, e1, alt)
   e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
   e2 = np.cross(u, e1)
-  pts = A + t[None, :, None] * (B - A) + r[None, :, None] * (
-      np.cos(theta)[None, :, None] * e1 + np.sin(theta)[None, :, None] * e2)
+  pts = a[:, bone] + t[None, :, None] * d[:, bone] + r[None, :, None] * (
+      np.cos(theta)[None, :, None] * e1[:, bone] + np.sin(theta)[None, :, None] * e2[:, bone])
   return pts.astype(np.float32)
 
 
