@@ -18,8 +18,9 @@ The defaults are sized to print the table on a 2-core CPU in minutes after the R
 tiny training: all the windows of 2 test sequences per task, and of 16 for HHI, whose FID
 needs about as many windows as the evaluator has features (`report.DEFAULT_SEQUENCES`).
 The sampler is the run's config.sampling unless --num_steps / --eta say otherwise: the tiny
-recipe's 5 DDIM steps at eta 1, the official and paper configs' 100 at eta 0. The paper's settings are
-`--num_steps=100 --eta=0 --num_samples=20` over the whole split (`--num_sequences=0`).
+recipe's 5 DDIM steps at eta 1, the official and paper configs' 100 at eta 0. The paper's
+settings are `--num_steps=100 --eta=0 --num_samples=20` over the whole split
+(`--num_sequences=0`).
 
 Examples:
   python -m experiments.evaluate --workdir=runs/hoi_tiny

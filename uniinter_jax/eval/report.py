@@ -189,7 +189,8 @@ def windows(gen: Generator, samples: list, mode: str) -> dict:
   return batch
 
 
-def _labels(evaluator, texts) -> np.ndarray:
+def _labels(evaluator, texts) -> tuple[np.ndarray, list[str]]:
+  """(int64 labels 0..L-1 of the classes that occur, those L class names in label order)."""
   from uniinter_jax.eval.evaluator import action_label
   names = list(evaluator.class_names)
   idx = []
@@ -199,7 +200,8 @@ def _labels(evaluator, texts) -> np.ndarray:
       raise ValueError(f"caption {t!r}: its action class {lab!r} is not one of the evaluator's {names}")
     idx.append(names.index(lab))
   # MultiModality needs classes 0..L-1 all present: renumber the classes that occur.
-  return np.unique(np.asarray(idx), return_inverse=True)[1].astype(np.int64)
+  present, labels = np.unique(np.asarray(idx), return_inverse=True)
+  return labels.astype(np.int64), [names[i] for i in present]
 
 
 def _score(protocol: str, preds, batch, *, labels=None, evaluator=None, seed=0, reference=None,
@@ -299,10 +301,9 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
              "names": [f"{a}@{b}" for a, b in zip(batch["name"], batch["start"].tolist())],
              "protocols": {p: {"rows": {}, "wall_s": {}} for p in protos}}
     say(f"{task}: {len(samples)} {settings.split} sequences, {n} windows, {S} samples each, {', '.join(protos)}")
-    labels = _labels(evaluator, batch["text"]) if task == "hhi" else None
-    if labels is not None:  # FID compares distributions: which classes the test windows hold
-      from uniinter_jax.eval.evaluator import action_label
-      entry["action_classes"] = sorted({action_label(t) for t in batch["text"]})
+    labels = None
+    if task == "hhi":  # FID compares distributions: which classes the test windows hold
+      labels, entry["action_classes"] = _labels(evaluator, batch["text"])
     train_batch = windows(main, task_samples(main.config, task, "train", 0), settings.windows)
     train_joints = np.asarray(train_batch["joints"])
     mean = train_joints.mean(axis=0)
@@ -328,7 +329,7 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
           kw = {"labels": labels, "evaluator": evaluator, "seed": settings.seed}
           if label == GT:
             kw["reference"] = train_joints
-            kw["reference_labels"] = _labels(evaluator, train_batch["text"])
+            kw["reference_labels"] = _labels(evaluator, train_batch["text"])[0]
         entry["protocols"][p]["rows"][label] = _score(p, preds, batch, **kw)
         entry["protocols"][p]["wall_s"][label] = dt
     result["tasks"][task] = entry
