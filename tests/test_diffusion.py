@@ -270,6 +270,27 @@ def test_ddim_same_key_same_sample_and_eta_uses_key(cosine):
   np.testing.assert_array_equal(s0, s3)  # eta = 0 and x_T given: the key is unused
 
 
+def test_ddim_sample_equals_its_steps_one_by_one(cosine):
+  """The scan is the DDIM loop: x_T and the per-step noise from the key's split, each step's
+  x_t fed to the denoiser, the last x0 prediction returned."""
+  def fn(x_t, t, keep):
+    return jnp.tanh(x_t) * (1.0 - t[:, None] / 2000.0)
+
+  key, shape = jax.random.key(3), (3, 4)
+  ts, ts_prev = D.ddim_timesteps(cosine.num_steps, 5, "uniform")
+  for eta in (0.0, 0.5, 1.0):
+    out, traj = D.ddim_sample(fn, cosine, shape, key, num_steps=5, eta=eta, return_trajectory=True)
+    k_init, k_steps = jax.random.split(key)
+    step_keys = jax.random.split(k_steps, 5)
+    x = jax.random.normal(k_init, shape, jnp.float32)
+    for i, (t, t_prev) in enumerate(zip(ts[::-1], ts_prev[::-1])):
+      np.testing.assert_allclose(traj[i], x, rtol=1e-6, atol=1e-6)
+      tb, tpb = jnp.full((3,), t, jnp.int32), jnp.full((3,), t_prev, jnp.int32)
+      x0 = fn(x, tb, jnp.ones((3,), bool))
+      x = D.ddim_step(cosine, x, tb, tpb, x0, eta=eta, noise=jax.random.normal(step_keys[i], shape, jnp.float32))
+    np.testing.assert_allclose(out, x0, rtol=1e-6, atol=1e-6)
+
+
 def test_ddim_hash_noise_is_keyed_standard_normal_and_named(cosine):
   """noise_rng="hash": x_T and the eta noise from the key's counter-hash stream."""
   def fn(x_t, t, keep):
