@@ -23,4 +23,7 @@ def test_train_command_against_a_reference(reference):
   # gradient shows only from the second step, so this checks that the reference's program runs)
   assert abs(float(loss_o) - float(loss_r)) <= 1e-5 * abs(float(loss_r)), (loss_o, loss_r)
   ratio = float(re.search(r"^tiny: reference / ours ([\d.]+)x$", proc.stdout, re.M).group(1))
-  assert abs(ratio - float(med_r) / float(med_o)) < 2e-3 + 1e-3 * ratio  # the printed medians' rounding
+  # the ratio of the unrounded medians, printed to 3 decimals like each median (+-5e-4 each): it
+  # lies within the ratios the rounded medians' intervals allow, widened by its own rounding
+  h, r, o = 5e-4, float(med_r), float(med_o)
+  assert (r - h) / (o + h) - h <= ratio <= (r + h) / (o - h) + h, (ratio, med_r, med_o)
