@@ -106,3 +106,30 @@ def test_bad_arguments_name_themselves():
     noise.hash_bits(jnp.zeros(4, jnp.uint32), (4,))
   with pytest.raises(ValueError, match="bits: expected uint32, got float32"):
     noise.normal_from_bits(jnp.zeros(3, jnp.float32))
+
+
+def test_layout_strides_draw_the_folded_volume_in_place():
+  from uniinter_jax.models.unet import fold_motion
+  shape = (2, 3, 4, 5, 6, 7)  # (B, T, K, X, Y, Z) -> (B, X, Y, Z, T * K)
+  folded, strides = noise.layout_strides(shape, fold_motion)
+  assert folded == (2, 5, 6, 7, 12)
+  # channel t * K + k sits at t * K * XYZ + k * XYZ = channel * XYZ of the unfolded index
+  assert strides == (3 * 4 * 210, 42, 7, 1, 210)
+  np.testing.assert_array_equal(noise.hash_normal(KEY, folded, strides=strides),
+                                fold_motion(noise.hash_normal(KEY, shape)))
+  np.testing.assert_array_equal(noise.hash_normal(KEY, folded, offset=9, strides=strides),
+                                fold_motion(noise.hash_normal(KEY, shape, offset=9)))
+
+
+@pytest.mark.parametrize("fold", [
+    lambda x: jnp.flip(x, 0),  # moves element 0
+    lambda x: x.reshape(-1)[np.r_[0, 2, 1, 3:x.size]].reshape(x.shape),  # element 0 kept, not affine
+    lambda x: x[:, :2],  # drops elements
+])
+def test_layout_strides_refuse_a_fold_that_is_not_a_strided_view(fold):
+  assert noise.layout_strides((3, 4, 5), fold) is None
+
+
+def test_strides_must_match_the_shape():
+  with pytest.raises(ValueError, match=r"strides: expected one per axis of shape \(4, 5\), got \(1,\)"):
+    noise.hash_bits(KEY, (4, 5), strides=(1,))

@@ -1,5 +1,6 @@
 """`python -m experiments.benchmark sampler`: the sampler's denoiser output against its
-reference (the logits, then their softmax, or the convolutions' taps summed in a loop), end to
+reference (the logits, then their softmax, the convolutions' taps summed in a loop, or the noise
+drawn unfolded), end to
 end at the tiny scale."""
 import json
 import subprocess
@@ -8,7 +9,7 @@ import sys
 import pytest
 
 
-@pytest.mark.parametrize("reference", ["logits", "looped-taps"])
+@pytest.mark.parametrize("reference", ["logits", "looped-taps", "transposed-noise"])
 def test_sampler_command_on_the_tiny_sample(tmp_path, reference):
   out = tmp_path / "sampler.json"
   cmd = [sys.executable, "-m", "experiments.benchmark", "sampler", "--scale=tiny", "--batch=1", "--ddim-steps=2",
@@ -22,6 +23,8 @@ def test_sampler_command_on_the_tiny_sample(tmp_path, reference):
   assert rep["ratio"] == pytest.approx(rep["median_s"]["reference"] / rep["median_s"]["ours"])
   # the same sample to float rounding: 1 mm is far below any wrong distribution's shift
   assert 0.0 <= rep["max_joint_diff_m"] < 1e-3
+  if reference == "transposed-noise":  # the same noise values: the same program up to its fusions
+    assert rep["max_joint_diff_m"] < 1e-5
   if reference == "looped-taps":
     # the taps are summed in the same order, so only a consumer fused differently (a contracted
     # multiply-add) can round apart: float32 rounding of metre-scale joints, far below 10 um

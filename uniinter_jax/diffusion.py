@@ -24,6 +24,8 @@ Shapes: x0, x_t, noise: f32[B, ...] (any trailing shape, e.g. [B, T, K, X, Y, Z]
 """
 from __future__ import annotations
 
+import contextlib
+
 import math
 from typing import Callable
 
@@ -453,6 +455,23 @@ def ddim_step(schedule: Schedule, x_t: jax.Array, t: jax.Array, t_prev: jax.Arra
   return jnp.sqrt(a_p) * x0_hat + direction * eps + sigma * noise
 
 
+_TRANSPOSED_DRAWS = False
+
+
+@contextlib.contextmanager
+def transposed_draws():
+  """A context in which `ddim_sample(noise_rng="hash", layout=...)` traced inside it draws its
+  noise unfolded and folds it (`fold(noise.hash_normal(key, shape))`, one transposed fusion)
+  instead of in fold's layout: the reference that `experiments.benchmark sampler
+  --reference=transposed-noise` times. The same values to the bit."""
+  global _TRANSPOSED_DRAWS
+  previous, _TRANSPOSED_DRAWS = _TRANSPOSED_DRAWS, True
+  try:
+    yield
+  finally:
+    _TRANSPOSED_DRAWS = previous
+
+
 def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...], key: jax.Array, *,
                 num_steps: int = 100, eta=0.0, guidance_weight=None, x_T: jax.Array | None = None,
                 return_trajectory: bool = False, spacing: str = "uniform", layout=None,
@@ -481,9 +500,10 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
     noise_rng: the Gaussian draws (x_T and the eta noise). "jax" (default): `jax.random.normal`
       of the key, in `shape`, then folded. "hash": `noise.hash_normal` of two words drawn from
       the key (`noise.key_words`); each value depends only on its element's position in
-      `shape`, so the folded draw is computed in place with no transpose (on XLA:CPU the
-      paper grid's x_T costs about 0.3 s instead of 1.9 s; docs/benchmarks.md). The two give
-      different (equally distributed) samples for the same key.
+      `shape`, so where `fold` only moves elements the folded draw is computed in fold's
+      layout element-wise (`noise.layout_strides`), the same values with no transpose (on
+      XLA:CPU the paper grid's x_T costs about 0.3 s instead of 1.9 s; docs/benchmarks.md).
+      The two give different (equally distributed) samples for the same key.
   Returns:
     x0_hat f32[*shape] (diffusion space), or (x0_hat, f32[S, *shape] trajectory, descending t)
     when return_trajectory.
@@ -499,9 +519,15 @@ def ddim_sample(denoise_fn: DenoiseFn, schedule: Schedule, shape: tuple[int, ...
   key_init, key_steps = jax.random.split(key)
   fold, unfold = layout if layout is not None else (lambda x: x, lambda x: x)
 
+  # the hash draws in fold's layout directly where fold only moves elements (no transpose)
+  strided = noise_rng == "hash" and layout is not None and not _TRANSPOSED_DRAWS
+  folded = noise_lib.layout_strides(shape, fold) if strided else None
+
   def draw(k):  # N(0, 1) of `shape`, folded
+    if folded is not None:
+      return noise_lib.hash_normal(noise_lib.key_words(k), folded[0], strides=folded[1])
     if noise_rng == "hash":
-      return fold(noise_lib.hash_normal(noise_lib.key_words(k), shape))  # fused: no transpose
+      return fold(noise_lib.hash_normal(noise_lib.key_words(k), shape))
     return fold(jax.random.normal(k, shape, jnp.float32))
 
   if x_T is None:

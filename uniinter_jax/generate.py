@@ -128,6 +128,7 @@ class Generator:
     self._samplers = {}
     self._chunk_sizes = {}
     self._predict = None
+    self._fold = None
 
   # ------------------------------------------------------------------ construction
   @classmethod
@@ -220,17 +221,19 @@ class Generator:
         if m.representation != "heatmap":
           fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale)
           return self.from_diffusion(fn(x_t, t, keep))
-        # the sampler's layout: one fold of x_t, the distributions decoded where they are
+        # the sampler's layout (x_t arrives folded), the distributions decoded where they are
         fn = make_denoise_fn(model, variables, uiv, text, target_scale=setup.target_scale, channels_last=True)
-        fold, _ = sample_layout(model)
-        x0 = fn(fold(x_t), t, keep)
+        x0 = fn(x_t, t, keep)
         joints = heatmap.decode_channels_last(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
         return joints.reshape(x_t.shape[0], m.num_frames, m.num_joints, 3)
 
       self._predict = jax.jit(run)
+      # A program of its own: fused into the denoiser, the transpose becomes the first
+      # convolution's strided gather (tiny, batch 8: about 1.2x slower; docs/benchmarks.md).
+      self._fold = jax.jit(sample_layout(model)[0]) if m.representation == "heatmap" else (lambda x: x)
     arrays = {k: jnp.asarray(v) for k, v in batch.items() if k in pipeline.ARRAY_KEYS}
-    return self._predict(self.variables, arrays, jnp.asarray(batch["text_features"], jnp.float32), x_t,
-                         jnp.asarray(t, jnp.int32))
+    return self._predict(self.variables, arrays, jnp.asarray(batch["text_features"], jnp.float32),
+                         self._fold(x_t), jnp.asarray(t, jnp.int32))
 
   # ------------------------------------------------------------------ sampling
   def _sampler(self, num_steps: int, eta: float, guidance_weight, spacing: str = "uniform"):

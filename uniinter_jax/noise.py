@@ -16,8 +16,9 @@ elsewhere, so a volume drawn block by block is the volume drawn whole. The strea
 generator, not a cryptographic one (like PyTorch's mt19937 CPU randn); it is drawn only
 where the fused step's own draws are implementation-defined already, and by the sampler where
 `diffusion.noise_rng` resolves to "hash" (docs/deviations.md). Because a value depends only on
-its index, a draw in a transposed layout is `fold(hash_normal(key, shape))` fused into one
-element-wise pass, with no transpose of the volume (`diffusion.ddim_sample(noise_rng="hash")`).
+its index, a draw in a transposed layout, `fold(hash_normal(key, shape))`, is computed in that
+layout as one element-wise pass whose index is an affine map of the position
+(`layout_strides`; `diffusion.ddim_sample(noise_rng="hash")`), with no transpose of the volume.
 
 All functions are pure and jit / vmap friendly.
 """
@@ -43,22 +44,58 @@ def mix32(x: jax.Array) -> jax.Array:
   return x ^ (x >> 15)
 
 
-def _index(shape, offset) -> jax.Array:
-  """u32[shape]: offset + each element's row-major position (mod 2^32)."""
+def _index(shape, offset, strides=None) -> jax.Array:
+  """u32[shape]: offset + each element's row-major position (mod 2^32), or with `strides`
+  offset + sum_d coordinate_d * strides[d] (mod 2^32)."""
   n = math.prod(shape)
   if n > 2 ** 32:
     raise ValueError(f"shape: expected at most 2**32 elements per key, got {tuple(shape)} ({n})")
-  return jax.lax.iota(jnp.uint32, n).reshape(shape) + jnp.asarray(offset, jnp.uint32)
+  if strides is None:
+    return jax.lax.iota(jnp.uint32, n).reshape(shape) + jnp.asarray(offset, jnp.uint32)
+  if len(strides) != len(shape):
+    raise ValueError(f"strides: expected one per axis of shape {tuple(shape)}, got {tuple(strides)}")
+  index = jnp.asarray(offset, jnp.uint32)
+  for d, s in enumerate(strides):
+    if shape[d] > 1:
+      index = index + jax.lax.broadcasted_iota(jnp.uint32, tuple(shape), d) * np.uint32(int(s) % 2 ** 32)
+  return jnp.broadcast_to(index, tuple(shape))
 
 
-def hash_bits(key: jax.Array, shape, offset=0) -> jax.Array:
+def hash_bits(key: jax.Array, shape, offset=0, strides=None) -> jax.Array:
   """u32[shape] of `key` u32[2] at indices offset + row-major position:
   mix32(mix32(mix32(index + key[0]) ^ key[1]) + key[0]). `offset`: an int or a u32 scalar
-  (traced is fine)."""
+  (traced is fine). `strides` (ints, one per axis): the index is offset + sum_d coordinate_d *
+  strides[d] instead, e.g. a transposed view's (`layout_strides`)."""
   key = jnp.asarray(key)
   if key.shape != (2,) or key.dtype != jnp.uint32:
     raise ValueError(f"key: expected uint32[2], got {key.dtype}{list(key.shape)}")
-  return mix32(mix32(mix32(_index(tuple(shape), offset) + key[0]) ^ key[1]) + key[0])
+  return mix32(mix32(mix32(_index(tuple(shape), offset, strides) + key[0]) ^ key[1]) + key[0])
+
+
+def layout_strides(shape, fold) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+  """(fold's output shape, strides) with fold(x)[q] = x.ravel()[sum_d q_d * strides[d]] at every
+  position q, for a `fold` of arrays of `shape` that only moves elements (transposes and
+  reshapes); None where no such strides exist. Then `hash_normal(key, folded shape,
+  strides=strides)` is `fold(hash_normal(key, shape))` drawn in fold's layout, element-wise:
+  XLA:CPU evaluates a transposed draw at strided positions, about 1.7x slower on the tiny
+  sampler's volume (docs/benchmarks.md). Found by folding the index array once, at trace time,
+  and checked on every element."""
+  shape = tuple(int(n) for n in shape)
+  n = math.prod(shape)
+  if n > 2 ** 32:
+    return None
+  with jax.ensure_compile_time_eval():
+    folded = np.asarray(fold(jnp.arange(n, dtype=jnp.uint32).reshape(shape)))
+  if folded.dtype != np.uint32 or folded.size != n or folded.reshape(-1)[0] != 0:
+    return None
+  strides = tuple(int(folded[tuple(1 if e == d else 0 for e in range(folded.ndim))]) if folded.shape[d] > 1 else 0
+                  for d in range(folded.ndim))
+  rebuilt = np.zeros(folded.shape, np.uint32)
+  for d, s in enumerate(strides):
+    view = [1] * folded.ndim
+    view[d] = folded.shape[d]
+    rebuilt += (np.arange(folded.shape[d], dtype=np.uint32) * np.uint32(s)).reshape(view)
+  return (folded.shape, strides) if np.array_equal(rebuilt, folded) else None
 
 
 def key_words(key: jax.Array) -> jax.Array:
@@ -82,6 +119,6 @@ def normal_from_bits(bits: jax.Array) -> jax.Array:
   return np.float32(np.sqrt(2)) * jax.lax.erf_inv(u)
 
 
-def hash_normal(key: jax.Array, shape, offset=0) -> jax.Array:
+def hash_normal(key: jax.Array, shape, offset=0, strides=None) -> jax.Array:
   """f32[shape] i.i.d. N(0, 1) of `key` u32[2] (`hash_bits`, then `normal_from_bits`)."""
-  return normal_from_bits(hash_bits(key, shape, offset))
+  return normal_from_bits(hash_bits(key, shape, offset, strides))

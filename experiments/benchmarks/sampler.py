@@ -1,7 +1,7 @@
 """The sampler's denoiser output against its reference, alternating in one process.
 
 `python -m experiments.benchmark sampler [--scale=tiny] [--batch=32] [--ddim-steps=5] [--eta=E] [--rounds=6]
-[--workdir=RUN] [--reference=logits|looped-taps]`
+[--workdir=RUN] [--reference=logits|looped-taps|transposed-noise]`
 
 Both programs are one DDIM sample through `generate.sample_joints` (`programs.ddim_program`),
 the config's own model and sampler at the scale (tiny: the recipe's jointwise skip with the
@@ -12,7 +12,9 @@ its sampler and its EMA weights: logits as trained, where the initial U-Net's ar
 **reference** (`--reference=logits`, the default): the Denoiser returns the logits and the
 sampler takes their softmax (`make_denoise_fn(..., softmax_of_logits=True)`);
 `--reference=looped-taps`: ours with the convolutions' tap sums in a loop over the taps
-(`models.layers.looped_taps`, the training step's form) instead of one fusion. The rounds
+(`models.layers.looped_taps`, the training step's form) instead of one fusion;
+`--reference=transposed-noise`: ours with the hash noise drawn unfolded, then folded
+(`diffusion.transposed_draws`), instead of in the folded layout directly. The rounds
 alternate the two, so a phase of the machine slows both alike; the ratio is reference / ours of
 the medians, and the joints of the two samples are compared.
 """
@@ -37,7 +39,7 @@ def main(argv=None) -> int:
   p.add_argument("--eta", type=float, default=None, help="DDIM eta (default: the config's sampler)")
   p.add_argument("--rounds", type=int, default=6, help="timed runs of each program, alternating, after one warm-up")
   p.add_argument("--workdir", help="a trained run: its config and weights (--scale is then the run's)")
-  p.add_argument("--reference", default="logits", choices=("logits", "looped-taps"),
+  p.add_argument("--reference", default="logits", choices=("logits", "looped-taps", "transposed-noise"),
                  help="what ours is timed against (see above)")
   p.add_argument("--json", help="also write the figures here")
   args = p.parse_args(argv)
@@ -54,11 +56,14 @@ def main(argv=None) -> int:
     setup, config, _ = programs.build(args.scale, args.batch)
     steps = int(config.sampling.num_steps) if args.ddim_steps is None else args.ddim_steps
     eta = float(config.sampling.eta) if args.eta is None else args.eta
+  from uniinter_jax import diffusion
   from uniinter_jax.models import layers
   progs = {}
   for name in ("ours", "reference"):
     logits = name == "reference" and args.reference == "logits"
-    with layers.looped_taps() if name == "reference" and args.reference == "looped-taps" else contextlib.nullcontext():
+    contexts = {"looped-taps": layers.looped_taps, "transposed-noise": diffusion.transposed_draws}
+    use = contexts.get(args.reference) if name == "reference" else None
+    with use() if use else contextlib.nullcontext():
       compile_s, run, compiled = programs.ddim_program(setup, steps, return_compiled=True, batch=args.batch, eta=eta,
                                                        softmax_of_logits=logits, variables=variables)
     progs[name] = (compile_s, run, np.asarray(run()))  # the warm-up's joints
