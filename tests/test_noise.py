@@ -133,3 +133,9 @@ def test_layout_strides_refuse_a_fold_that_is_not_a_strided_view(fold):
 def test_strides_must_match_the_shape():
   with pytest.raises(ValueError, match=r"strides: expected one per axis of shape \(4, 5\), got \(1,\)"):
     noise.hash_bits(KEY, (4, 5), strides=(1,))
+
+
+def test_layout_strides_leave_large_volumes_to_the_folded_draw(monkeypatch):
+  from uniinter_jax.models.unet import fold_motion
+  monkeypatch.setattr(noise, "MAX_LAYOUT_ELEMENTS", 2 * 3 * 4 * 5 * 6 * 7 - 1)
+  assert noise.layout_strides((2, 3, 4, 5, 6, 7), fold_motion) is None

@@ -25,7 +25,6 @@ Shapes: x0, x_t, noise: f32[B, ...] (any trailing shape, e.g. [B, T, K, X, Y, Z]
 from __future__ import annotations
 
 import contextlib
-
 import math
 from typing import Callable
 

@@ -229,7 +229,7 @@ class Generator:
 
       self._predict = jax.jit(run)
       # A program of its own: fused into the denoiser, the transpose becomes the first
-      # convolution's strided gather (tiny, batch 8: about 1.2x slower; docs/benchmarks.md).
+      # convolution's strided gather (docs/benchmarks.md, "The noise drawn in the folded layout").
       self._fold = jax.jit(sample_layout(model)[0]) if m.representation == "heatmap" else (lambda x: x)
     arrays = {k: jnp.asarray(v) for k, v in batch.items() if k in pipeline.ARRAY_KEYS}
     return self._predict(self.variables, arrays, jnp.asarray(batch["text_features"], jnp.float32),

@@ -72,17 +72,21 @@ def hash_bits(key: jax.Array, shape, offset=0, strides=None) -> jax.Array:
   return mix32(mix32(mix32(_index(tuple(shape), offset, strides) + key[0]) ^ key[1]) + key[0])
 
 
+MAX_LAYOUT_ELEMENTS = 1 << 27
+
+
 def layout_strides(shape, fold) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
   """(fold's output shape, strides) with fold(x)[q] = x.ravel()[sum_d q_d * strides[d]] at every
   position q, for a `fold` of arrays of `shape` that only moves elements (transposes and
   reshapes); None where no such strides exist. Then `hash_normal(key, folded shape,
   strides=strides)` is `fold(hash_normal(key, shape))` drawn in fold's layout, element-wise:
-  XLA:CPU evaluates a transposed draw at strided positions, about 1.7x slower on the tiny
-  sampler's volume (docs/benchmarks.md). Found by folding the index array once, at trace time,
-  and checked on every element."""
+  XLA:CPU evaluates a transposed draw at strided positions (the tiny recipe's 32-pair sample
+  1.13x slower, docs/benchmarks.md). Found by folding the index array once, at trace time,
+  and checked on every element; None as well above `MAX_LAYOUT_ELEMENTS` (2^27, a 512 MB
+  index array: the caller then folds the draw, the same values)."""
   shape = tuple(int(n) for n in shape)
   n = math.prod(shape)
-  if n > 2 ** 32:
+  if n > MAX_LAYOUT_ELEMENTS:
     return None
   with jax.ensure_compile_time_eval():
     folded = np.asarray(fold(jnp.arange(n, dtype=jnp.uint32).reshape(shape)))
