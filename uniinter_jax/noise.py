@@ -94,11 +94,8 @@ def layout_strides(shape, fold) -> tuple[tuple[int, ...], tuple[int, ...]] | Non
     return None
   strides = tuple(int(folded[tuple(1 if e == d else 0 for e in range(folded.ndim))]) if folded.shape[d] > 1 else 0
                   for d in range(folded.ndim))
-  rebuilt = np.zeros(folded.shape, np.uint32)
-  for d, s in enumerate(strides):
-    view = [1] * folded.ndim
-    view[d] = folded.shape[d]
-    rebuilt += (np.arange(folded.shape[d], dtype=np.uint32) * np.uint32(s)).reshape(view)
+  with jax.ensure_compile_time_eval():  # the index the strided draw will hash, against the fold's
+    rebuilt = np.asarray(_index(folded.shape, 0, strides))
   return (folded.shape, strides) if np.array_equal(rebuilt, folded) else None
 
 
