@@ -51,6 +51,9 @@ _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weigh
 _WINDOWS = flags.DEFINE_integer("num_windows", 8, "test windows (official start) per task for the teacher-forced "
                                 "curve and the noise sensitivity", flag_values=FLAGS)
 _SEED = flags.DEFINE_integer("seed", 0, "seed", flag_values=FLAGS)
+_CHUNK = flags.DEFINE_integer("chunk", 8, "at most this many (condition, sample) pairs per denoiser call (the "
+                              "results do not depend on it; on the 2-core CPU 8 measured fastest of 4 to 32, on an "
+                              "accelerator more pairs fill it)", flag_values=FLAGS)
 _CKPTS = flags.DEFINE_list("checkpoints", None, "checkpoint steps to probe in each run (default: the latest)",
                            flag_values=FLAGS)
 _TASKS = flags.DEFINE_list("tasks", None, "probe tasks (default: each of the run's tasks that has a probe)",
@@ -118,7 +121,7 @@ def probe_run(workdir: str, key, sampler: tuple[int, float]) -> list[dict]:
   results = []
   for step in _steps():
     try:
-      loaded = Generator.from_workdir(workdir, chunk=20, step=step)
+      loaded = Generator.from_workdir(workdir, chunk=_CHUNK.value, step=step)
     except ValueError as e:  # an absent checkpoint names the available ones
       raise ValueError(f"--checkpoints: {e}") from None
     if gen is None:
@@ -256,6 +259,8 @@ def main(argv=None) -> int:
     sliding_samplers(_SLIDING.value or [])
   except ValueError as e:
     return _cli.fail(e)
+  if _CHUNK.value < 1:
+    return _cli.fail(f"--chunk: expected >= 1, got {_CHUNK.value}")
   for d in _WORKDIRS.value:
     if not os.path.isdir(d):
       return _cli.fail(f"--workdir: expected a training run directory, got {d!r} (no such directory)")
@@ -282,7 +287,7 @@ def _probe() -> int:
               "eta": eta, "split": _SPLIT.value, "spacing": _SPACING.value, "guidance": _GUIDANCE.value,
               "num_windows": _WINDOWS.value, "seed": _SEED.value, "checkpoints": _CKPTS.value,
               "tasks": _TASKS.value, "coverage_only": _COVERAGE_ONLY.value, "sliding": _SLIDING.value,
-              "sliding_sequences": _SLIDING_SEQS.value}
+              "sliding_sequences": _SLIDING_SEQS.value, "chunk": _CHUNK.value}
   _cli.write_report(os.path.join(out, "probe.md"), os.path.join(out, "probe.json"), markdown(results),
                     {"runs": results, "settings": settings, "wall_s": time.perf_counter() - t0})
   print(f"wrote {out}/probe.md and probe.json ({time.perf_counter() - t0:.0f} s)")

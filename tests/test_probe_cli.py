@@ -51,6 +51,20 @@ def test_checkpoints_share_the_noise_and_differ_by_their_weights(workdir, tmp_pa
   assert "### " + os.path.basename(workdir) + " (step 2" in md and "per condition" in md
 
 
+def test_chunk_sets_the_pairs_per_call_not_the_results(workdir, tmp_path):
+  # 3 samples of 1 condition: in calls of 1 pair and in one call of 3, each pair its own key
+  for name, chunk in (("one", 1), ("all", 3)):
+    assert _run(workdir, tmp_path / name, "--coverage_only", "--tasks=hoi", f"--chunk={chunk}") == 0
+  one, every = (json.load(open(tmp_path / n / "probe.json")) for n in ("one", "all"))
+  assert (one["settings"]["chunk"], every["settings"]["chunk"]) == (1, 3)
+  p1, p3 = (r["runs"][0]["tasks"]["hoi"]["probe"] for r in (one, every))
+  # the same samples to float rounding: XLA may fuse a batch of 1 and of 3 apart (1e-5 relative,
+  # far below the 0.1 % one sample of three moved to another mode would shift these figures)
+  np.testing.assert_allclose(p1["sample_diversity_cm"], p3["sample_diversity_cm"], rtol=1e-5)
+  np.testing.assert_allclose(p1["nearest_mode_cm"], p3["nearest_mode_cm"], rtol=1e-5)
+  assert p1["per_condition"][0]["fractions"] == p3["per_condition"][0]["fractions"]
+
+
 def test_default_is_the_latest_checkpoint_with_the_teacher_forced_curve(workdir, tmp_path):
   assert _run(workdir, tmp_path, "--num_windows=1") == 0
   (r,) = json.load(open(tmp_path / "probe.json"))["runs"]
@@ -69,6 +83,7 @@ def test_default_is_the_latest_checkpoint_with_the_teacher_forced_curve(workdir,
     (["--num_samples=x"], "--num_samples:"),
     (["--sliding=10:x"], "--sliding: expected steps:eta pairs such as 10:0,50:1"),
     (["--sliding=0:1"], "--sliding: expected steps:eta pairs"),
+    (["--chunk=0"], "--chunk: expected >= 1, got 0"),
 ])
 def test_errors_are_one_line(workdir, tmp_path, capsys, args, start):
   assert _run(workdir, tmp_path, "--coverage_only", *args) == 2

@@ -12,7 +12,9 @@ schedule, pipeline settings and text encoder from the config saved with it. Then
 Grid frame: metres, y up, relative to the subject's first-frame pelvis (the grid
 origin, `batch['origin']`), after the sample's yaw (0 at test). `to_world` undoes both.
 The model is run on fixed-size chunks of (condition, sample) pairs under one jit, so a
-long evaluation compiles once.
+long evaluation compiles once: at most `DEFAULT_CHUNK` (8) pairs a call unless told otherwise,
+evaluate's and the probe's default too (on the 2-core CPU the tiny recipe's denoiser call costs
+34 ms a pair in calls of 8 against 43 ms in calls of 32: docs/benchmarks.md, "Calls of 8 pairs").
 """
 from __future__ import annotations
 
@@ -101,6 +103,9 @@ def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text
   return joints.reshape(b, m.num_frames, m.num_joints, 3)
 
 
+DEFAULT_CHUNK = 8
+
+
 @dataclasses.dataclass
 class Generator:
   """A trained denoiser ready to sample. Build with `from_workdir` (or directly with
@@ -115,7 +120,7 @@ class Generator:
   variables: dict
   step: int = -1
   ema: bool = True
-  chunk: int = 8
+  chunk: int = DEFAULT_CHUNK
 
   def __post_init__(self):
     if int(self.chunk) < 1:
@@ -132,7 +137,8 @@ class Generator:
 
   # ------------------------------------------------------------------ construction
   @classmethod
-  def from_workdir(cls, workdir: str, *, step: int | None = None, ema: bool = True, chunk: int = 8) -> "Generator":
+  def from_workdir(cls, workdir: str, *, step: int | None = None, ema: bool = True,
+                   chunk: int = DEFAULT_CHUNK) -> "Generator":
     """Restores `<workdir>/checkpoints` at `step` (default: the latest)."""
     config = load_run_config(workdir)
     ckpt = ckpt_lib.Checkpointer(workdir, config)

@@ -250,7 +250,7 @@ def _program(a):
   return f"training step, batch {a.batch}", compile_s, compiled, run, 1, impl
 
 
-_DEFAULT_BATCH = {("step", "paper_w16"): 2, ("ddim", "paper_w16"): 1, ("step", "tiny"): 4, ("ddim", "tiny"): 32}
+DEFAULT_BATCH = {("step", "paper_w16"): 2, ("ddim", "paper_w16"): 1, ("step", "tiny"): 4, ("ddim", "tiny"): 8}
 
 
 def _print_split(profile: dict, per: int) -> None:
@@ -272,7 +272,7 @@ def main(argv=None) -> int:
   p.add_argument("--scale", default="paper_w16", choices=("paper_w16", "tiny"))
   p.add_argument("--batch", type=int, default=None,
                  help="training batch, or the DDIM case's (window, sample) pairs per call (default: paper_w16 2 "
-                      "and 1; tiny 4, the recipe's batch, and 32, evaluate's --chunk)")
+                      "and 1; tiny 4, the recipe's batch, and 8, evaluate's --chunk)")
   p.add_argument("--ddim-steps", type=int, default=5, help="denoiser calls of the DDIM sample")
   p.add_argument("--eta", type=float, default=None,
                  help="the DDIM sample's eta (default: the scale's config.sampling, tiny 1, paper_w16 0)")
@@ -284,7 +284,7 @@ def main(argv=None) -> int:
   p.add_argument("--json", help="also write the figures here")
   a = p.parse_args(argv)
   if a.batch is None:
-    a.batch = _DEFAULT_BATCH[(a.case, a.scale)]
+    a.batch = DEFAULT_BATCH[(a.case, a.scale)]
   if a.eta is not None and a.eta < 0:
     p.error(f"--eta: expected >= 0, got {a.eta}")
   if a.eta is not None and a.case != "ddim":

@@ -32,7 +32,7 @@ import numpy as np
 from uniinter_jax import diffusion
 from uniinter_jax.data import pipeline, synthetic
 from uniinter_jax.eval import protocols as P
-from uniinter_jax.generate import Generator
+from uniinter_jax.generate import DEFAULT_CHUNK, Generator
 from uniinter_jax.models import count_params
 from uniinter_jax.run import data as data_lib
 
@@ -90,7 +90,7 @@ class Settings:
   spacing: str = "uniform"
   guidance: float | None = None
   seed: int = 0
-  chunk: int = 32
+  chunk: int = DEFAULT_CHUNK
 
   def __post_init__(self):
     for f in ("num_samples", "repetitions", "num_steps", "chunk"):
