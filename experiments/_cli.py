@@ -41,6 +41,17 @@ def define_sampler_flags(flag_values: flags.FlagValues = flags.FLAGS):
   return steps, eta
 
 
+CHUNK_DEFAULT = 8  # generate.DEFAULT_CHUNK (a test checks they agree; no JAX import for --help)
+
+
+def define_chunk_flag(flag_values: flags.FlagValues = flags.FLAGS):
+  """The --chunk flag of evaluate and the probe: at most how many (condition, sample) pairs one
+  denoiser call draws (`Generator.chunk`)."""
+  return flags.DEFINE_integer("chunk", CHUNK_DEFAULT, "at most this many (condition, sample) pairs per denoiser "
+                              "call (the results do not depend on it; on the 2-core CPU calls of 8 are faster "
+                              "than of 32, docs/benchmarks.md; an accelerator fills more)", flag_values=flag_values)
+
+
 def sampler_settings(workdir: str, num_steps: int | None = None, eta: float | None = None) -> tuple[int, float]:
   """(DDIM steps, eta): the values given, else the run's config.sampling. A run trained before
   configs had a sampling section takes its task and scale's current config's."""

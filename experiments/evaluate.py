@@ -62,9 +62,7 @@ _DDIM, _ETA = _cli.define_sampler_flags(FLAGS)
 _SPACING = _cli.define_spacing_flag(FLAGS)
 _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weight (default none)", flag_values=FLAGS)
 _SEED = flags.DEFINE_integer("seed", 0, "sampling seed", flag_values=FLAGS)
-_CHUNK = flags.DEFINE_integer("chunk", 8, "at most this many (window, sample) pairs per denoiser call (the "
-                              "results do not depend on it; on the 2-core CPU 8 measured fastest of 4 to 32, on an "
-                              "accelerator more pairs fill it)", flag_values=FLAGS)
+_CHUNK = _cli.define_chunk_flag(FLAGS)
 _OUT = flags.DEFINE_string("out", None, "output directory (default <workdir>/eval)", flag_values=FLAGS)
 _NAME = flags.DEFINE_string("name", None, "output file stem (default eval_step<step>)", flag_values=FLAGS)
 _EVALUATOR_DIR = flags.DEFINE_string("evaluator_dir", None, "motion-evaluator cache (default: "

@@ -51,9 +51,7 @@ _GUIDANCE = flags.DEFINE_float("guidance", None, "classifier-free guidance weigh
 _WINDOWS = flags.DEFINE_integer("num_windows", 8, "test windows (official start) per task for the teacher-forced "
                                 "curve and the noise sensitivity", flag_values=FLAGS)
 _SEED = flags.DEFINE_integer("seed", 0, "seed", flag_values=FLAGS)
-_CHUNK = flags.DEFINE_integer("chunk", 8, "at most this many (condition, sample) pairs per denoiser call (the "
-                              "results do not depend on it; on the 2-core CPU 8 measured fastest of 4 to 32, on an "
-                              "accelerator more pairs fill it)", flag_values=FLAGS)
+_CHUNK = _cli.define_chunk_flag(FLAGS)
 _CKPTS = flags.DEFINE_list("checkpoints", None, "checkpoint steps to probe in each run (default: the latest)",
                            flag_values=FLAGS)
 _TASKS = flags.DEFINE_list("tasks", None, "probe tasks (default: each of the run's tasks that has a probe)",

@@ -48,11 +48,12 @@ def test_sampler_command_times_generator_chunks(tmp_path):
 
 
 def test_sampler_default_batch_is_evaluates_chunk():
-  from experiments import evaluate, probe
+  from experiments import _cli, evaluate, probe
   from experiments.benchmarks import floor
   from uniinter_jax.eval import report
   from uniinter_jax.generate import DEFAULT_CHUNK, Generator
   assert evaluate.FLAGS["chunk"].default == probe.FLAGS["chunk"].default == report.Settings().chunk == DEFAULT_CHUNK
+  assert _cli.CHUNK_DEFAULT == DEFAULT_CHUNK
   assert {f.name: f.default for f in dataclasses.fields(Generator)}["chunk"] == DEFAULT_CHUNK
   assert floor.DEFAULT_BATCH[("ddim", "tiny")] == DEFAULT_CHUNK
 

@@ -78,14 +78,15 @@ def main(argv=None) -> int:
       from uniinter_jax.models import init_params
       gen = Generator(config, init_params(setup.model, jax.random.key(0)))
     progs = _chunk_programs(args, gen, steps, eta)
-  for name in () if progs else ("ours", "reference"):
-    logits = name == "reference" and args.reference == "logits"
-    contexts = {"looped-taps": layers.looped_taps, "transposed-noise": diffusion.transposed_draws}
-    use = contexts.get(args.reference) if name == "reference" else None
-    with use() if use else contextlib.nullcontext():
-      compile_s, run, compiled = programs.ddim_program(setup, steps, return_compiled=True, batch=args.batch, eta=eta,
-                                                       softmax_of_logits=logits, variables=variables)
-    progs[name] = (compile_s, run, np.asarray(run()))  # the warm-up's joints
+  else:
+    for name in ("ours", "reference"):
+      logits = name == "reference" and args.reference == "logits"
+      contexts = {"looped-taps": layers.looped_taps, "transposed-noise": diffusion.transposed_draws}
+      use = contexts.get(args.reference) if name == "reference" else None
+      with use() if use else contextlib.nullcontext():
+        compile_s, run, compiled = programs.ddim_program(setup, steps, return_compiled=True, batch=args.batch,
+                                                         eta=eta, softmax_of_logits=logits, variables=variables)
+      progs[name] = (compile_s, run, np.asarray(run()))  # the warm-up's joints
   times = {name: [] for name in progs}
   for _ in range(args.rounds):
     for name, (_, run, _) in progs.items():
