@@ -1,6 +1,8 @@
 """Test helpers: rotations and skeleton motion (imported as `helpers`)."""
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from uniinter_jax import skeleton
@@ -74,3 +76,19 @@ def save_untrained_run(workdir: str, config, *, step: int, ema_offset: float = 0
   ckpt.save(step, state, {})
   ckpt.close()
   return state
+
+
+@contextlib.contextmanager
+def backend_compiles():
+  """A list that collects one entry per XLA backend compilation while the context is open."""
+  import jax
+  compiles = []
+
+  def listen(event, secs, **kw):
+    if event == "/jax/core/compile/backend_compile_duration":
+      compiles.append(event)
+  jax.monitoring.register_event_duration_secs_listener(listen)
+  try:
+    yield compiles
+  finally:
+    jax.monitoring.unregister_event_duration_listener(listen)

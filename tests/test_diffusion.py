@@ -91,6 +91,26 @@ def test_q_sample_gradients(cosine):
   check_grads(lambda x0: D.q_sample(cosine, x0, t, noise), (jnp.ones((2, 3)),), order=2)
 
 
+@pytest.mark.parametrize("noise_rng", ["jax", "hash"])
+def test_q_sample_from_key_is_q_sample_of_its_generator(cosine, noise_rng):
+  from uniinter_jax import noise as noise_lib
+  key = jax.random.key(5)
+  x0 = jax.random.normal(jax.random.key(6), (3, 4, 5))
+  t = jnp.array([1, 300, 999])
+  eps = (jax.random.normal(key, x0.shape) if noise_rng == "jax"
+         else noise_lib.hash_normal(noise_lib.key_words(key), x0.shape))
+  got = D.q_sample_from_key(cosine, x0, t, key, noise_rng)
+  np.testing.assert_allclose(np.asarray(got), np.asarray(D.q_sample(cosine, x0, t, eps)), rtol=1e-6, atol=1e-6)
+  # the two generators draw different streams of the same law
+  other = D.q_sample_from_key(cosine, x0, t, key, "hash" if noise_rng == "jax" else "jax")
+  assert not np.allclose(np.asarray(got[2]), np.asarray(other[2]), atol=1e-3)
+
+
+def test_q_sample_from_key_rejects_an_unknown_generator(cosine):
+  with pytest.raises(ValueError, match="noise_rng: expected 'jax' or 'hash', got 'rbg'"):
+    D.q_sample_from_key(cosine, jnp.ones((2, 3)), jnp.array([1, 2]), jax.random.key(0), "rbg")
+
+
 def test_q_sample_rejects_bad_shapes(cosine):
   with pytest.raises(ValueError, match="noise"):
     D.q_sample(cosine, jnp.ones((2, 3)), jnp.array([1, 2]), jnp.ones((2, 4)))

@@ -504,8 +504,12 @@ def test_noise_sensitivity_separates_denoisers_that_read_x_t():
   ignores = lambda x_t, t: jnp.broadcast_to(joints.mean(0), joints.shape)  # noqa: E731
   reads = lambda x_t, t: heatmap.decode(heatmap.softmax_volume(8.0 * x_t), grid)  # noqa: E731
   for t in (10, 100, 500):
-    assert float(probes.noise_sensitivity(ignores, x0, t, jax.random.key(0), schedule)) == 0.0
-    assert float(probes.noise_sensitivity(reads, x0, t, jax.random.key(0), schedule)) > 0.01  # metres
+    for rng in ("jax", "hash"):
+      assert float(probes.noise_sensitivity(ignores, x0, t, jax.random.key(0), schedule, noise_rng=rng)) == 0.0
+      assert float(probes.noise_sensitivity(reads, x0, t, jax.random.key(0), schedule, noise_rng=rng)) > 0.01  # m
+  # the two generators draw different x_t, so the figures differ
+  assert (float(probes.noise_sensitivity(reads, x0, 100, jax.random.key(0), schedule, noise_rng="jax"))
+          != float(probes.noise_sensitivity(reads, x0, 100, jax.random.key(0), schedule, noise_rng="hash")))
   with pytest.raises(ValueError, match="t:"):
     probes.noise_sensitivity(reads, x0, 0, jax.random.key(0), schedule)
 

@@ -25,6 +25,7 @@ Shapes: x0, x_t, noise: f32[B, ...] (any trailing shape, e.g. [B, T, K, X, Y, Z]
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from typing import Callable
 
@@ -149,17 +150,28 @@ def q_sample(schedule: Schedule, x0: jax.Array, t: jax.Array, noise: jax.Array) 
   return jnp.sqrt(abar) * x0 + jnp.sqrt(1.0 - abar) * noise
 
 
-@jax.jit
-def q_sample_from_key(schedule: Schedule, x0: jax.Array, t: jax.Array, key: jax.Array) -> jax.Array:
-  """`q_sample(schedule, x0, t, jax.random.normal(key, x0.shape))` as one jitted program
-  (compiled once per shape): the probes' x_t, drawn and noised without a dispatch per op.
+@functools.partial(jax.jit, static_argnames=("noise_rng",))
+def q_sample_from_key(schedule: Schedule, x0: jax.Array, t: jax.Array, key: jax.Array,
+                      noise_rng: str = "jax") -> jax.Array:
+  """`q_sample(schedule, x0, t, noise)` as one jitted program (compiled once per shape and
+  noise_rng): the probes' x_t, drawn and noised without a dispatch per op.
 
   Args:
     x0: f32[B, ...]; t: int[B] steps in [0, N); key: PRNG key.
+    noise_rng: "jax" (default): noise = `jax.random.normal(key, x0.shape)`, the eager
+      expression's values to float rounding; "hash": `noise.hash_normal` of the key's words, the
+      sampler's generator where a run's `noise_rng` resolves to "hash" (on CPU several times
+      faster than threefry's draw: docs/benchmarks.md, "The probe's draws").
   Returns:
-    f32[B, ...], the eager expression's values to float rounding.
+    f32[B, ...].
   """
-  return q_sample(schedule, x0, t, jax.random.normal(key, x0.shape, x0.dtype))
+  if noise_rng == "jax":
+    eps = jax.random.normal(key, x0.shape, x0.dtype)
+  elif noise_rng == "hash":
+    eps = noise_lib.hash_normal(noise_lib.key_words(key), x0.shape).astype(x0.dtype)
+  else:
+    raise ValueError(f"noise_rng: expected 'jax' or 'hash', got {noise_rng!r}")
+  return q_sample(schedule, x0, t, eps)
 
 
 def predict_noise(schedule: Schedule, x_t: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:

@@ -66,6 +66,13 @@ def _frames(joints, batch: dict):
   return joints, origin, yaw
 
 
+def draws(setup: Setup) -> str:
+  """The Gaussian generator of a run's sampling, as `diffusion.ddim_sample` and
+  `diffusion.q_sample_from_key` name it: "hash" where `setup.noise_rng` is "hash"
+  (`noise.hash_normal`), else "jax" (`jax.random.normal`)."""
+  return "hash" if setup.noise_rng == "hash" else "jax"
+
+
 def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text: jax.Array,
                   key: jax.Array, *, num_steps: int, eta: float = 0.0, guidance_weight=None,
                   spacing: str = "uniform", softmax_of_logits: bool = False) -> jax.Array:
@@ -98,7 +105,7 @@ def sample_joints(setup: Setup, model: Denoiser, variables, uiv: jax.Array, text
   fold, _ = sample_layout(model)
   x0 = diffusion.ddim_sample(fn, setup.schedule, (b, m.num_frames, m.num_joints, *m.grid_shape), key,
                              num_steps=num_steps, eta=eta, guidance_weight=guidance_weight, spacing=spacing,
-                             layout=(fold, lambda x: x), noise_rng="hash" if setup.noise_rng == "hash" else "jax")
+                             layout=(fold, lambda x: x), noise_rng=draws(setup))
   joints = heatmap.decode_channels_last(diffusion.diffusion_to_heatmap(x0, setup.target_scale), grid)
   return joints.reshape(b, m.num_frames, m.num_joints, 3)
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from helpers import save_untrained_run, tiny_run_config
+from helpers import backend_compiles, save_untrained_run, tiny_run_config
 from uniinter_jax.data import pipeline
 from uniinter_jax.eval import report
 from uniinter_jax.generate import Generator
@@ -128,16 +128,8 @@ def test_predict_is_the_denoiser_call_decoded_and_compiles_once_per_shape(runs, 
   want = g.from_diffusion(fn(x_t, t, jnp.ones((2,), bool)))
   assert got.shape == (2, T, 22, 3)
   np.testing.assert_allclose(got, want, atol=1e-4)
-  compiles = []
-
-  def listen(event, secs, **kw):
-    if event == "/jax/core/compile/backend_compile_duration":
-      compiles.append(event)
-  jax.monitoring.register_event_duration_secs_listener(listen)
-  try:
+  with backend_compiles() as compiles:
     other = g.predict(hsi, x_t, jnp.array([7, 7], jnp.int32))
-  finally:
-    jax.monitoring.unregister_event_duration_listener(listen)
   assert compiles == [] and not np.allclose(other, got, atol=1e-3)  # new conditions, the same program
   with pytest.raises(ValueError, match=r"x_t: expected shape \(2, 8, 22, .*\) for a batch of 2, got \(1, "):
     g.predict(hoi, x_t[:1], t)
@@ -343,3 +335,26 @@ def test_foot_sliding_is_scored_in_the_world_frame(runs, monkeypatch):
       np.mean([metrics.foot_sliding(g) for g in gt_world]), rel=1e-6)
   assert rows[run]["mpjpe_cm"] == pytest.approx(
       np.mean([metrics.to_cm(metrics.mpjpe(preds[i, 0], batch["joints"][i])) for i in range(len(preds))]), rel=1e-5)
+
+
+def test_teacher_forced_draws_x_t_with_the_runs_sampling_generator(runs):
+  """The probe's teacher-forced x_t come from the run's sampling generator (`generate.draws`:
+  the counter hash where config.diffusion.noise_rng resolves to it, as on CPU by default)."""
+  from uniinter_jax import diffusion
+  from uniinter_jax.eval import generative
+  from uniinter_jax.generate import draws
+  heat, _, _ = runs
+  g = Generator.from_workdir(heat)
+  assert draws(g.setup) == "hash"
+  batch = g.prepare(report.task_samples(g.config, "hoi", "test", 2))
+  key = jax.random.key(2)
+  got = generative.teacher_forced(g, batch, [40], key)[40]["cm"]
+  joints = jnp.asarray(batch["joints"], jnp.float32)
+  mask = np.asarray(g.grid.contains(joints))
+  tb = jnp.full((joints.shape[0],), 40, jnp.int32)
+
+  def error_cm(rng):
+    x_t = diffusion.q_sample_from_key(g.setup.schedule, g.to_diffusion(joints), tb, jax.random.fold_in(key, 0), rng)
+    return float(np.linalg.norm(np.asarray(g.predict(batch, x_t, tb) - joints), axis=-1)[mask].mean() * 100.0)
+  assert error_cm("hash") == pytest.approx(got, rel=1e-6)
+  assert error_cm("jax") != pytest.approx(got, rel=1e-6)

@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+from helpers import backend_compiles
 from uniinter_jax.text import get_encoder
 
 DATA = os.path.join(os.path.dirname(__file__), "data")
@@ -100,3 +101,26 @@ def test_errors(tmp_path, monkeypatch):
     minilm.MiniLMTextEncoder()
   with pytest.raises(ValueError, match="expected one of"):
     get_encoder("bert")
+
+
+@needs_package
+def test_encode_pads_rows_to_buckets_so_batch_sizes_share_a_program(enc):
+  from uniinter_jax.text import minilm
+  words = ["walks", "runs", "sits", "jumps", "waves", "turns", "kneels"]
+  captions = [f"a person {w} forward" for w in words]
+  assert [enc.rows(n) for n in (1, 3, 8, 9, 64)] == [8, 8, 8, 16, 64]
+  assert minilm.MiniLMTextEncoder.rows(type("E", (), {"batch_size": 4})(), 3) == 4  # capped by batch_size
+  enc.encode(captions[:1])
+  with backend_compiles() as compiles:
+    got = {n: enc.encode(captions[:n]) for n in (2, 3, 5, 7)}
+    assert not compiles  # one (8, tokens) program for 1..8 captions
+    enc.encode(captions + captions[:2])  # 9 captions: the 16-row program
+    assert compiles
+    compiles.clear()
+    enc.encode(captions + captions)  # 14: the same program
+    assert not compiles
+  ids, mask = enc.tokenizer.batch(captions)
+  unpadded = enc.embed_tokens(ids, mask)
+  for n, x in got.items():
+    assert x.shape == (n, 384)
+    np.testing.assert_allclose(x, unpadded[:n], atol=1e-6)  # padding rows change nothing but rounding

@@ -18,28 +18,31 @@ FPS = 30.0
 _FOOT_JOINTS = [sk.LEFT_ANKLE, sk.RIGHT_ANKLE, sk.LEFT_FOOT, sk.RIGHT_FOOT]
 
 
-def rot_x(a):
-  """f64[..., 3, 3] rotations about x by angle(s) a (radians)."""
+def _rotation(a, axis: int) -> np.ndarray:
+  """f64[..., 3, 3] rotations about coordinate `axis` by angle(s) a (radians), right-handed."""
   a = np.asarray(a, np.float64)
   c, s = np.cos(a), np.sin(a)
-  o, z = np.ones_like(a), np.zeros_like(a)
-  return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+  i, j = [(1, 2), (2, 0), (0, 1)][axis]  # the rotated plane, i -> j
+  m = np.zeros(a.shape + (3, 3))
+  m[..., axis, axis] = 1.0
+  m[..., i, i], m[..., i, j] = c, -s
+  m[..., j, i], m[..., j, j] = s, c
+  return m
+
+
+def rot_x(a):
+  """f64[..., 3, 3] rotations about x by angle(s) a (radians)."""
+  return _rotation(a, 0)
 
 
 def rot_y(a):
   """f64[..., 3, 3] rotations about y (up); rot_y(a) maps +z to (sin a, 0, cos a)."""
-  a = np.asarray(a, np.float64)
-  c, s = np.cos(a), np.sin(a)
-  o, z = np.ones_like(a), np.zeros_like(a)
-  return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+  return _rotation(a, 1)
 
 
 def rot_z(a):
   """f64[..., 3, 3] rotations about z."""
-  a = np.asarray(a, np.float64)
-  c, s = np.cos(a), np.sin(a)
-  o, z = np.ones_like(a), np.zeros_like(a)
-  return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+  return _rotation(a, 2)
 
 
 def yaw_of(direction_xz) -> float:
@@ -116,29 +119,36 @@ def walk(plan: Plan, waypoints, t_start: int, speed: float, backward: bool = Fal
   s, vel, t_arrive = 0.0, 0.0, T
   d0 = plan.dist[t_start - 1] if t_start > 0 else 0.0
   yaw_prev = plan.yaw[t_start - 1] if t_start > 0 else None
-  for t in range(t_start, T):
+  n = T - t_start
+  arc, speeds = np.empty(n), np.empty(n)
+  for i, t in enumerate(range(t_start, T)):  # the arc length walked by each frame
     if s < total - 1e-6:
       vel = min(speed, vel + speed * dt / 0.3, np.sqrt(2.0 * 2.5 * max(total - s, 0.0)) + 0.05)
       s = min(total, s + vel * dt)
     else:
       vel = 0.0
       t_arrive = min(t_arrive, t)
-    x, z = np.interp(s, cum, p[:, 0]), np.interp(s, cum, p[:, 1])
-    a, b = max(s - 0.1, 0.0), min(s + 0.1, total)
-    if b - a > 1e-6:
-      dx = np.interp(b, cum, p[:, 0]) - np.interp(a, cum, p[:, 0])
-      dz = np.interp(b, cum, p[:, 1]) - np.interp(a, cum, p[:, 1])
-      y = np.arctan2(dx, dz) + (np.pi if backward else 0.0)
+    arc[i], speeds[i] = s, vel
+  # positions and headings of all frames at once (np.interp of an array is, value by value,
+  # np.interp of each element)
+  x, z = np.interp(arc, cum, p[:, 0]), np.interp(arc, cum, p[:, 1])
+  a, b = np.maximum(arc - 0.1, 0.0), np.minimum(arc + 0.1, total)
+  heading = np.arctan2(np.interp(b, cum, p[:, 0]) - np.interp(a, cum, p[:, 0]),
+                       np.interp(b, cum, p[:, 1]) - np.interp(a, cum, p[:, 1])) + (np.pi if backward else 0.0)
+  moving = b - a > 1e-6
+  for i in range(n):
+    if moving[i]:
+      y = heading[i]
     else:
       y = yaw_prev if yaw_prev is not None else 0.0
     if yaw_prev is not None:  # unwrap, then ease the turn rate
       y = yaw_prev + np.arctan2(np.sin(y - yaw_prev), np.cos(y - yaw_prev))
-      y = yaw_prev + np.clip(y - yaw_prev, -0.12, 0.12)
+      y = yaw_prev + min(max(y - yaw_prev, -0.12), 0.12)
     yaw_prev = y
-    plan.root_xz[t] = (x, z)
-    plan.yaw[t] = y
-    plan.dist[t] = d0 + (-s if backward else s)
-    plan.amp[t] = np.clip(vel / (0.6 * speed), 0.0, 1.0)
+    plan.yaw[t_start + i] = y
+  plan.root_xz[t_start:] = np.stack([x, z], 1)
+  plan.dist[t_start:] = d0 + (-arc if backward else arc)
+  plan.amp[t_start:] = np.clip(speeds / (0.6 * speed), 0.0, 1.0)
   if t_arrive == T and s >= total - 1e-6:
     t_arrive = T - 1
   return t_arrive

@@ -21,6 +21,7 @@ from uniinter_jax import diffusion
 from uniinter_jax.data import pipeline
 from uniinter_jax.data import synthetic as sy
 from uniinter_jax.eval import probes
+from uniinter_jax.generate import draws
 from uniinter_jax.run import data as train_data
 
 
@@ -33,8 +34,9 @@ def predictor(gen, batch: dict):
 def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
   """Teacher-forced reconstruction error against t.
 
-  For each t: x_t = q_sample(x0, t, eps) from the batch's ground truth, decoded x0_hat
-  against the ground-truth joints, over the valid (in-grid) joints.
+  For each t: x_t = q_sample(x0, t, eps) from the batch's ground truth (eps from the run's
+  sampling generator, `generate.draws`), decoded x0_hat against the ground-truth joints, over
+  the valid (in-grid) joints.
   Returns {t: {"voxels": mean error in voxel units (the grid's anisotropic voxels),
   "cm": mean error in cm, "accel_ratio" and "error_lag1_corr": `probes.temporal_jitter` of the
   prediction (is its error smooth in time, or new in every frame?)}}.
@@ -46,7 +48,7 @@ def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
   out = {}
   for i, t in enumerate(ts):
     tb = jnp.full((joints.shape[0],), int(t), jnp.int32)
-    x_t = diffusion.q_sample_from_key(gen.setup.schedule, x0, tb, jax.random.fold_in(key, i))
+    x_t = diffusion.q_sample_from_key(gen.setup.schedule, x0, tb, jax.random.fold_in(key, i), draws(gen.setup))
     pred = predict(x_t, tb)
     dv = np.linalg.norm(np.asarray(gen.grid.world_to_voxel(pred) - gen.grid.world_to_voxel(joints)), axis=-1)
     dm = np.linalg.norm(np.asarray(pred - joints), axis=-1)
@@ -61,7 +63,7 @@ def sensitivity(gen, batch: dict, ts: Sequence[int], key: jax.Array, num_pairs: 
   predict = predictor(gen, batch)
   x0 = gen.to_diffusion(jnp.asarray(batch["joints"], jnp.float32))
   return {int(t): float(probes.noise_sensitivity(predict, x0, int(t), jax.random.fold_in(key, i),
-                                                 gen.setup.schedule, num_pairs)) * 100.0
+                                                 gen.setup.schedule, num_pairs, draws(gen.setup))) * 100.0
           for i, t in enumerate(ts)}
 
 
@@ -165,7 +167,7 @@ def sliding_sources(gen, batch: dict, *, ts: Sequence[int], samplers: Sequence[t
   out["teacher_forced"] = {}
   for i, t in enumerate(ts):
     tb = jnp.full((joints.shape[0],), int(t), jnp.int32)
-    x_t = diffusion.q_sample_from_key(gen.setup.schedule, x0, tb, jax.random.fold_in(key, i))
+    x_t = diffusion.q_sample_from_key(gen.setup.schedule, x0, tb, jax.random.fold_in(key, i), draws(gen.setup))
     out["teacher_forced"][int(t)] = measures(np.asarray(predict(x_t, tb))[:, None])
   out["samplers"] = []
   for j, (steps, eta) in enumerate(samplers):

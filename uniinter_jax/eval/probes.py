@@ -137,7 +137,7 @@ def binomial_interval(successes: int, trials: int, confidence: float = 0.95) -> 
 
 
 def noise_sensitivity(predict_joints: Callable[[jax.Array, jax.Array], jax.Array], x0: jax.Array, t: int,
-                      key: jax.Array, schedule, num_pairs: int = 2) -> jax.Array:
+                      key: jax.Array, schedule, num_pairs: int = 2, noise_rng: str = "jax") -> jax.Array:
   """How much the x0 prediction moves when only the noise in x_t changes.
 
   For each condition b, x_t^(i) = q_sample(x0_b, t, eps_i) for `num_pairs` pairs of
@@ -153,6 +153,7 @@ def noise_sensitivity(predict_joints: Callable[[jax.Array, jax.Array], jax.Array
     key: PRNG key.
     schedule: `diffusion.Schedule`.
     num_pairs: pairs of noises per condition (>= 1).
+    noise_rng: the draws of x_t, "jax" or "hash" (`diffusion.q_sample_from_key`).
   Returns:
     scalar f32.
   """
@@ -166,21 +167,22 @@ def noise_sensitivity(predict_joints: Callable[[jax.Array, jax.Array], jax.Array
   total = 0.0
   for i in range(int(num_pairs)):
     k1, k2 = jax.random.split(jax.random.fold_in(key, i))
-    ja = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, k1), tb)
-    jb = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, k2), tb)
+    ja = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, k1, noise_rng), tb)
+    jb = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, k2, noise_rng), tb)
     total = total + jnp.mean(jnp.linalg.norm(ja - jb, axis=-1))
   return total / int(num_pairs)
 
 
 def reconstruction_error(predict_joints: Callable[[jax.Array, jax.Array], jax.Array], x0: jax.Array,
-                         joints: jax.Array, t: int, key: jax.Array, schedule) -> jax.Array:
+                         joints: jax.Array, t: int, key: jax.Array, schedule, noise_rng: str = "jax") -> jax.Array:
   """Teacher-forced error: mean per-joint distance between predict_joints(q_sample(x0, t)) and
-  `joints` f32[B, T, K, 3] (the ground truth x0 decodes to), optionally masked by the caller.
+  `joints` f32[B, T, K, 3] (the ground truth x0 decodes to), optionally masked by the caller;
+  x_t drawn by `noise_rng` ("jax" or "hash", `diffusion.q_sample_from_key`).
   Returns f32[B, T, K] distances (the caller picks units and the mean)."""
   from uniinter_jax import diffusion  # noqa: PLC0415
   b = x0.shape[0]
   tb = jnp.full((b,), int(t), jnp.int32)
-  pred = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, key), tb)
+  pred = predict_joints(diffusion.q_sample_from_key(schedule, x0, tb, key, noise_rng), tb)
   return jnp.linalg.norm(pred - joints, axis=-1)
 
 
