@@ -161,7 +161,7 @@ def q_sample_from_key(schedule: Schedule, x0: jax.Array, t: jax.Array, key: jax.
     noise_rng: "jax" (default): noise = `jax.random.normal(key, x0.shape)`, the eager
       expression's values to float rounding; "hash": `noise.hash_normal` of the key's words, the
       sampler's generator where a run's `noise_rng` resolves to "hash" (on CPU several times
-      faster than threefry's draw: docs/benchmarks.md, "The probe's draws").
+      faster than threefry's draw: docs/benchmarks.md, "Fixed costs of evaluate and the probe").
   Returns:
     f32[B, ...].
   """
