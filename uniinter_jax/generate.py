@@ -175,10 +175,12 @@ class Generator:
     return int(self.setup.model.num_frames)
 
   # ------------------------------------------------------------------ conditions
-  def prepare(self, samples: Sequence[Sample], starts: Sequence[int] | None = None) -> dict:
+  def prepare(self, samples: Sequence[Sample], starts: Sequence[int] | None = None, *,
+              text_features: bool = True) -> dict:
     """Test-mode preparation (official start frame unless `starts` gives one per sample, no
     yaw, the official second-subject rule for two-person data) of `samples`, collated,
-    with `text_features` f32[B, D]."""
+    with `text_features` f32[B, D] unless text_features=False (then the batch cannot be
+    sampled, and the text cache is not touched: safe beside another thread's calls)."""
     if not samples:
       raise ValueError("samples: expected at least one Sample")
     if starts is not None and len(starts) != len(samples):
@@ -186,7 +188,8 @@ class Generator:
     items = [pipeline.prepare(s, self.pipeline_config, None, train=False,
                               start=None if starts is None else starts[i]) for i, s in enumerate(samples)]
     batch = pipeline.collate(items)
-    batch["text_features"] = self.text.get(batch["text"])
+    if text_features:
+      batch["text_features"] = self.text.get(batch["text"])
     return batch
 
   # ------------------------------------------------------------------ one denoiser call

@@ -358,3 +358,27 @@ def test_teacher_forced_draws_x_t_with_the_runs_sampling_generator(runs):
     return float(np.linalg.norm(np.asarray(g.predict(batch, x_t, tb) - joints), axis=-1)[mask].mean() * 100.0)
   assert error_cm("hash") == pytest.approx(got, rel=1e-6)
   assert error_cm("jax") != pytest.approx(got, rel=1e-6)
+
+
+def test_train_windows_without_text_features_give_the_mean_motion_row(runs):
+  """The mean motion's train windows, built beside the sampler, need no text features (and leave
+  the Generator's text cache alone); the row scores their mean against the test windows."""
+  from uniinter_jax.eval import protocols
+  heat, _, _ = runs
+  g = Generator.from_workdir(heat)
+  train = report.task_samples(g.config, "hoi", "train", 0)
+  before = len(g.text)
+  ref = report.windows(g, train, "sliding", text_features=False)
+  assert "text_features" not in ref and len(g.text) == before
+  full = report.windows(g, train, "sliding")
+  np.testing.assert_array_equal(ref["joints"], full["joints"])
+  assert ref["text"] == full["text"] and len(g.text) > before
+  settings = report.Settings(num_sequences=1, num_samples=1, num_steps=1, chunk=4)
+  res = report.evaluate_runs(heat, [], settings, tasks=["hoi"])
+  test = report.windows(g, report.task_samples(g.config, "hoi", "test", 1), "sliding")
+  n, mean = len(test["name"]), np.asarray(ref["joints"]).mean(axis=0)
+  world = lambda x: Generator.to_world(np.asarray(x), test)  # noqa: E731
+  want = protocols.omomo(world(np.broadcast_to(mean, (n, 1) + mean.shape)), world(test["joints"]),
+                         world(test["object_points"]), np.asarray(test["object_mask"]))
+  got = res["tasks"]["hoi"]["protocols"]["omomo"]["rows"][report.MEAN]
+  assert got["mpjpe_cm"] == pytest.approx(want["mpjpe_cm"], rel=1e-6) and got["mpjpe_cm"] > 0

@@ -21,6 +21,7 @@ the partner's joints come with the window for its Partner Dist.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import os
 import time
@@ -157,9 +158,10 @@ def task_samples(config, task: str, split: str, limit: int = 0) -> list:
   return out
 
 
-def windows(gen: Generator, samples: list, mode: str) -> dict:
+def windows(gen: Generator, samples: list, mode: str, *, text_features: bool = True) -> dict:
   """The prepared evaluation windows of `samples` (see `Settings.windows`), collated, with
-  `is_last` bool[W] (the window ends on its sequence's last frame) and `sequence` int[W].
+  `is_last` bool[W] (the window ends on its sequence's last frame) and `sequence` int[W];
+  `text_features` as `Generator.prepare`.
 
   Compound samples keep the carrier as the subject (their partner_joints are not swapped
   in) and, when every sample is one, the batch gains `partner_joints` f32[W, T, 22, 3], the
@@ -181,7 +183,7 @@ def windows(gen: Generator, samples: list, mode: str) -> dict:
       seq.append(i)
       if s.task == "compound":
         partner.append(np.asarray(s.partner_joints[a:a + T], np.float32))
-  batch = gen.prepare(reps, starts)
+  batch = gen.prepare(reps, starts, text_features=text_features)
   batch["is_last"] = np.asarray(last)
   batch["sequence"] = np.asarray(seq)
   if partner and len(partner) == len(reps):
@@ -287,53 +289,72 @@ def evaluate_runs(workdir: str, baselines: list[str], settings: Settings, *, tas
     result["evaluator"] = {"path": evaluator_path(cache, main.num_frames), "config": evaluator.config.to_dict(),
                            "report": jsonable(evaluator.report)}
 
-  for task in tasks:
-    samples = task_samples(main.config, task, settings.split, settings.sequences_for(task))
-    batch = windows(main, samples, settings.windows)
-    if task == "hsi" and not np.any(batch["is_last"]):
-      # Goal Dist is where the sequence ends (TRUMANS); checked before any sampling
-      raise ValueError(f"windows: Goal Dist needs a window that ends on its sequence's last frame; with "
-                       f"windows={settings.windows!r} none of the {len(samples)} HSI sequences' windows does "
-                       f"(T = {main.num_frames}); use windows='sliding'")
-    n, S = len(batch["name"]), settings.samples_for(task)
-    protos = P.TASK_PROTOCOLS[task]
-    entry = {"sequences": len(samples), "windows": n, "samples_per_window": S,
-             "names": [f"{a}@{b}" for a, b in zip(batch["name"], batch["start"].tolist())],
-             "protocols": {p: {"rows": {}, "wall_s": {}} for p in protos}}
-    say(f"{task}: {len(samples)} {settings.split} sequences, {n} windows, {S} samples each, {', '.join(protos)}")
-    labels = None
-    if task == "hhi":  # FID compares distributions: which classes the test windows hold
-      labels, entry["action_classes"] = _labels(evaluator, batch["text"])
-    train_batch = windows(main, task_samples(main.config, task, "train", 0), settings.windows)
-    train_joints = np.asarray(train_batch["joints"])
-    mean = train_joints.mean(axis=0)
-    rows = [(GT, np.asarray(batch["joints"])[:, None], 0.0),
-            (MEAN, np.broadcast_to(mean, (n, 1) + mean.shape).copy(), 0.0)]
-    for g, run in zip(gens, runs):
-      t0 = time.perf_counter()
-      # a run prepared in another frame (data.canonical_heading) samples in its own frame, and its
-      # motions are scored in the main run's (the same windows, the same world)
-      own = g.pipeline_config.canonical_heading != main.pipeline_config.canonical_heading
-      gb = windows(g, samples, settings.windows) if own else batch
-      preds = g.sample(gb, jax.random.PRNGKey(settings.seed), num_samples=S, num_steps=settings.num_steps,
-                       eta=settings.eta, guidance_weight=settings.guidance, spacing=settings.spacing)
-      if own:
-        preds = Generator.from_world(g.to_world(preds, gb), batch)
-      dt = time.perf_counter() - t0
-      say(f"  {run['label']}: {n * S} samples in {dt:.1f} s")
-      rows.append((run["label"], preds, dt))
-    for label, preds, dt in rows:
-      for p in protos:
-        kw = {}
-        if p == "regennet":
-          kw = {"labels": labels, "evaluator": evaluator, "seed": settings.seed}
-          if label == GT:
-            kw["reference"] = train_joints
-            kw["reference_labels"] = _labels(evaluator, train_batch["text"])[0]
-        entry["protocols"][p]["rows"][label] = _score(p, preds, batch, **kw)
-        entry["protocols"][p]["wall_s"][label] = dt
-    result["tasks"][task] = entry
+  # The mean motion's and the ground-truth FID's train windows are numpy work: one thread
+  # builds them, task by task, while the sampler runs (no text features: the text cache stays
+  # this thread's).
+  pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="train-windows")
+  try:
+    references = {task: pool.submit(_train_windows, main, task, settings.windows) for task in tasks}
+    for task in tasks:
+      result["tasks"][task] = _evaluate_task(task, main, gens, runs, settings, evaluator, references[task], say)
+  finally:
+    pool.shutdown(wait=False, cancel_futures=True)
   return result
+
+
+def _train_windows(gen: Generator, task: str, mode: str) -> dict:
+  return windows(gen, task_samples(gen.config, task, "train", 0), mode, text_features=False)
+
+
+def _evaluate_task(task: str, main: Generator, gens: list, runs: list, settings: Settings, evaluator,
+                   reference, say: Callable[[str], None]) -> dict:
+  """`evaluate_runs`' entry of one task; `reference`: a future of its `_train_windows`."""
+  samples = task_samples(main.config, task, settings.split, settings.sequences_for(task))
+  batch = windows(main, samples, settings.windows)
+  if task == "hsi" and not np.any(batch["is_last"]):
+    # Goal Dist is where the sequence ends (TRUMANS); checked before any sampling
+    raise ValueError(f"windows: Goal Dist needs a window that ends on its sequence's last frame; with "
+                     f"windows={settings.windows!r} none of the {len(samples)} HSI sequences' windows does "
+                     f"(T = {main.num_frames}); use windows='sliding'")
+  n, S = len(batch["name"]), settings.samples_for(task)
+  protos = P.TASK_PROTOCOLS[task]
+  entry = {"sequences": len(samples), "windows": n, "samples_per_window": S,
+           "names": [f"{a}@{b}" for a, b in zip(batch["name"], batch["start"].tolist())],
+           "protocols": {p: {"rows": {}, "wall_s": {}} for p in protos}}
+  say(f"{task}: {len(samples)} {settings.split} sequences, {n} windows, {S} samples each, {', '.join(protos)}")
+  labels = None
+  if task == "hhi":  # FID compares distributions: which classes the test windows hold
+    labels, entry["action_classes"] = _labels(evaluator, batch["text"])
+  rows = []
+  for g, run in zip(gens, runs):
+    t0 = time.perf_counter()
+    # a run prepared in another frame (data.canonical_heading) samples in its own frame, and its
+    # motions are scored in the main run's (the same windows, the same world)
+    own = g.pipeline_config.canonical_heading != main.pipeline_config.canonical_heading
+    gb = windows(g, samples, settings.windows) if own else batch
+    preds = g.sample(gb, jax.random.PRNGKey(settings.seed), num_samples=S, num_steps=settings.num_steps,
+                     eta=settings.eta, guidance_weight=settings.guidance, spacing=settings.spacing)
+    if own:
+      preds = Generator.from_world(g.to_world(preds, gb), batch)
+    dt = time.perf_counter() - t0
+    say(f"  {run['label']}: {n * S} samples in {dt:.1f} s")
+    rows.append((run["label"], preds, dt))
+  train_batch = reference.result()
+  train_joints = np.asarray(train_batch["joints"])
+  mean = train_joints.mean(axis=0)
+  rows = [(GT, np.asarray(batch["joints"])[:, None], 0.0),
+          (MEAN, np.broadcast_to(mean, (n, 1) + mean.shape).copy(), 0.0)] + rows
+  for label, preds, dt in rows:
+    for p in protos:
+      kw = {}
+      if p == "regennet":
+        kw = {"labels": labels, "evaluator": evaluator, "seed": settings.seed}
+        if label == GT:
+          kw["reference"] = train_joints
+          kw["reference_labels"] = _labels(evaluator, train_batch["text"])[0]
+      entry["protocols"][p]["rows"][label] = _score(p, preds, batch, **kw)
+      entry["protocols"][p]["wall_s"][label] = dt
+  return entry
 
 
 def _fmt(fig: dict, key: str, digits: int) -> str:
