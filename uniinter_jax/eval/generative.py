@@ -27,8 +27,13 @@ from uniinter_jax.run import data as train_data
 
 def predictor(gen, batch: dict):
   """predict_joints(x_t f32[B, ...], t int32[B]) -> grid-frame joints f32[B, T, K, 3] at the
-  batch's conditions (`Generator.predict`: jitted, one program per Generator; no guidance)."""
-  return lambda x_t, t: gen.predict(batch, x_t, t)
+  batch's conditions (`Generator.predict`: jitted, one program per Generator; no guidance).
+  The conditions are copied to the device once, not at every call."""
+  on_device = dict(batch)
+  for k in pipeline.ARRAY_KEYS + ("text_features",):
+    if k in on_device:
+      on_device[k] = jnp.asarray(on_device[k])
+  return lambda x_t, t: gen.predict(on_device, x_t, t)
 
 
 def teacher_forced(gen, batch: dict, ts: Sequence[int], key: jax.Array) -> dict:
