@@ -114,8 +114,7 @@ def test_encode_pads_rows_to_buckets_so_batch_sizes_share_a_program(enc):
   with backend_compiles() as compiles:
     got = {n: enc.encode(captions[:n]) for n in (2, 3, 5, 7)}
     assert not compiles  # one (8, tokens) program for 1..8 captions
-    enc.encode(captions + captions[:2])  # 9 captions: the 16-row program
-    assert compiles
+    enc.encode(captions + captions[:2])  # 9 captions: the 16-row program (compiled here or by an earlier test)
     compiles.clear()
     enc.encode(captions + captions)  # 14: the same program
     assert not compiles
